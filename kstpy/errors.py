@@ -1,0 +1,45 @@
+"""Typed errors of the KST driver.
+
+Each error subclasses the builtin a caller would naturally catch, so that
+``except TimeoutError`` or ``except ValueError`` keeps working for code that does
+not know about ``kstpy``.
+"""
+
+from __future__ import annotations
+
+
+class KstError(Exception):
+    """Base class of every error raised by ``kstpy``."""
+
+
+class KstProtocolError(KstError, ValueError):
+    """A line or a number that does not follow the KST wire protocol."""
+
+
+class KstTimeoutError(KstError, TimeoutError):
+    """The robot did not answer within the call's timeout.
+
+    The connection is closed afterwards: a late reply would put every later
+    exchange out of step.
+    """
+
+
+class KstRefusedError(KstError, RuntimeError):
+    """The server answered ``nak``: it could not parse or execute the command.
+
+    After a ``nak`` the real server has silently re-attached the default tool
+    (the flange), so any ``TFtrans`` tool must be sent again.
+    """
+
+
+class KstConnectionLost(KstError, ConnectionError):
+    """The TCP connection closed or failed; every pending call gets this error."""
+
+
+class KstStateError(KstError, RuntimeError):
+    """The command is not valid in the client's current state.
+
+    Examples: a second request while one is in flight, a main-thread getter
+    during a servo session (the real server would silently drop it), or any call
+    on a connection that has already failed.
+    """

@@ -1,0 +1,577 @@
+"""The KST 1.7 LTS wire protocol as data: the command table, builders and parsers.
+
+Sans-I/O: nothing here touches a socket. The client (:mod:`kstpy.connection`,
+:mod:`kstpy.robot`) builds requests and parses replies with it; the simulator's
+server (:mod:`fake_robot.server`) dispatches requests and formats replies with the
+same table, so every command is defined exactly once.
+
+Wire format (``shared/reference/kst-protocol.md`` sections 1.2, 1.3, 3):
+
+* one ASCII command per line, LF-terminated; the server also accepts CRLF and CR;
+* a request is a name prefix followed by numbers, each followed by ``_``
+  (``jp_0.1_0.2_..._``); the server splits on ``_`` and merges runs of ``_``;
+* a reply is ``done``, ``nak``, ``interrupted``, or numbers each followed by
+  ``_``; ``getPin…`` replies end in two LFs, so a reader skips blank lines;
+* numbers are Java ``Double.toString`` text on the way out of the server
+  (``1.0E-4``, ``-0.0``, ``NaN``, ``Infinity``) and anything
+  ``Double.parseDouble`` accepts on the way in.
+
+Units on the wire: joint angles rad; Cartesian positions mm; orientations KUKA A,
+B, C in rad (A about Z, B about Y, C about X); torques N m; forces N; joint
+velocities rad/s; ``jRelVel`` a fraction for joint motions and mm/s for Cartesian
+ones.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from decimal import Decimal
+from enum import Enum
+
+from kstpy.errors import KstProtocolError
+
+MAX_LINE_BYTES = 4096
+"""Longest line either side accepts. Real traffic stays under 200 bytes (reference 1.4)."""
+
+DEFAULT_PORT = 30001
+
+
+class Thread(Enum):
+    """Which server thread answers a command (reference 0.1)."""
+
+    READER = "R"
+    """Answered at once in every state, also during motions and servo modes."""
+    MAIN = "M"
+    """Executed only while the server is idle; otherwise silently lost."""
+
+
+class ReplyKind(Enum):
+    """What the server sends back for a command."""
+
+    NONE = "none"
+    """No reply at all (``jf_``, ``DcSeCar_``, ``end``)."""
+    ACK = "ack"
+    """``done``."""
+    ACK_OR_NAK = "ack-or-nak"
+    """``done`` on success, ``nak`` when the server could not parse or execute it."""
+    VALUES = "values"
+    """One line of ``reply_values`` numbers, each followed by ``_``."""
+    PIN = "pin"
+    """``1`` followed by two LFs (the blank line is skipped by the reader)."""
+    MOTION = "motion"
+    """``done`` at once, then ``done`` or ``nak`` when the motion has ended."""
+    CONDITIONAL_MOTION = "conditional-motion"
+    """``done`` at once, then ``done``, ``interrupted`` or ``nak``."""
+
+
+class Match(Enum):
+    """How the server recognises a command name at the start of a line."""
+
+    PREFIX = "prefix"
+    EXACT = "exact"
+
+
+@dataclass(frozen=True)
+class Command:
+    """One entry of the KST 1.7 LTS command table.
+
+    Attributes
+    ----------
+    wire : str
+        The name as it stands at the start of the request line, including the
+        ``_`` that precedes the first number where the protocol has one.
+    thread : Thread
+        Reader (answers in every state) or main (answers only while idle).
+    n_args : int or None
+        Number of numeric arguments; ``None`` for the torque-condition triples
+        of ``doPTP!…`` (a multiple of three, at most seven triples).
+    arg_unit : str
+        Unit of the arguments (``"rad"``, ``"mm, rad"``, ...), for documentation.
+    reply : ReplyKind
+        Kind of reply.
+    reply_values : int
+        Count of numbers in a ``VALUES`` reply (3, 6 or 7), else 0.
+    reply_unit : str
+        Unit of the reply values.
+    summary : str
+        What the command does, in one line.
+    match : Match
+        Prefix or exact match.
+    """
+
+    wire: str
+    thread: Thread
+    n_args: int | None
+    arg_unit: str
+    reply: ReplyKind
+    reply_values: int
+    reply_unit: str
+    summary: str
+    match: Match = Match.PREFIX
+
+    def matches(self, line: str) -> bool:
+        """Whether ``line`` selects this command (case-sensitive, from the first byte)."""
+        if self.match is Match.EXACT:
+            return line == self.wire
+        return line.startswith(self.wire)
+
+
+R, M = Thread.READER, Thread.MAIN
+_NONE, _ACK, _ACKNAK, _VAL = ReplyKind.NONE, ReplyKind.ACK, ReplyKind.ACK_OR_NAK, ReplyKind.VALUES
+_JOINTS = "rad"
+_POSE = "mm, rad"
+_TORQUE = "N m"
+
+
+def _c(
+    wire: str,
+    thread: Thread,
+    n_args: int | None,
+    arg_unit: str,
+    reply: ReplyKind,
+    reply_values: int,
+    reply_unit: str,
+    summary: str,
+    match: Match = Match.PREFIX,
+) -> Command:
+    return Command(wire, thread, n_args, arg_unit, reply, reply_values, reply_unit, summary, match)
+
+
+# The table, in the server's dispatch order: the reader thread's chain first
+# (BackgroundTask.java:101-186), then the main thread's two chains
+# (MatlabToolboxServer.java:185-474). Within a family a longer name that extends a
+# shorter one comes first, as the Java code tests them.
+COMMANDS: tuple[Command, ...] = (
+    # --- reader thread ---
+    _c("jf_", R, 7, _JOINTS, _NONE, 0, "", "joint target, fire-and-forget"),
+    _c("end", R, 0, "", _NONE, 0, "", "end the session; the server closes the socket"),
+    _c("jpExT_", R, 7, _JOINTS, _VAL, 7, _TORQUE, "joint target; reply external torques"),
+    _c("jpMT_", R, 7, _JOINTS, _VAL, 7, _TORQUE, "joint target; reply measured torques"),
+    _c("jpEEfP_", R, 7, _JOINTS, _VAL, 6, _POSE, "joint target; reply TCP pose"),
+    _c("jpJP_", R, 7, _JOINTS, _VAL, 7, _JOINTS, "joint target; reply measured joints"),
+    _c("jpEEfFrelEEF_", R, 7, _JOINTS, _VAL, 3, "N", "joint target; reply TCP force"),
+    _c("jp_", R, 7, _JOINTS, _ACK, 0, "", "joint target (PTP target and servo target)"),
+    _c("velJDCExT_", R, 7, "rad/s", _VAL, 7, _TORQUE, "joint velocity; reply ext. torques"),
+    _c("velJDCMT_", R, 7, "rad/s", _VAL, 7, _TORQUE, "joint velocity; reply meas. torques"),
+    _c("velJDCEEfP_", R, 7, "rad/s", _VAL, 6, _POSE, "joint velocity; reply TCP pose"),
+    _c("velJDCJP_", R, 7, "rad/s", _VAL, 7, _JOINTS, "joint velocity; reply joints"),
+    _c("velJDC_", R, 7, "rad/s", _ACK, 0, "", "joint velocity target"),
+    _c("cArtixanPositionCirc1_", R, 6, _POSE, _ACK, 0, "", "circle auxiliary point"),
+    _c("cArtixanPositionCirc2_", R, 6, _POSE, _ACK, 0, "", "circle end point"),
+    _c("cArtixanPosition_", R, 6, _POSE, _ACK, 0, "", "Cartesian target or displacement"),
+    _c("stopDirectServoJoints", R, 0, "", _ACK, 0, "", "stop any servo mode"),
+    _c("DcSeCarExT_", R, 6, _POSE, _VAL, 7, _TORQUE, "Cartesian target; reply ext. torques"),
+    _c("DcSeCarMT_", R, 6, _POSE, _VAL, 7, _TORQUE, "Cartesian target; reply meas. torques"),
+    _c("DcSeCarEEfP_", R, 6, _POSE, _VAL, 6, _POSE, "Cartesian target; reply TCP pose"),
+    _c("DcSeCarJP_", R, 6, _POSE, _VAL, 7, _JOINTS, "Cartesian target; reply joints"),
+    _c("DcSeCarEEfFrelEEF_", R, 6, _POSE, _VAL, 3, "N", "Cartesian target; reply TCP force"),
+    _c("DcSeCar_", R, 6, _POSE, _NONE, 0, "", "Cartesian target, fire-and-forget"),
+    _c("getJointsPositions", R, 0, "", _VAL, 7, _JOINTS, "measured joint positions"),
+    _c("blueOn", R, 0, "", _ACK, 0, "", "flange LED on (no-op on LTS)"),
+    _c("blueOff", R, 0, "", _ACK, 0, "", "flange LED off (no-op on LTS)"),
+    _c("pin1on", R, 0, "", _ACK, 0, "", "output pin 1 on (no-op on LTS)"),
+    _c("pin1off", R, 0, "", _ACK, 0, "", "output pin 1 off (no-op on LTS)"),
+    _c("pin2on", R, 0, "", _ACK, 0, "", "output pin 2 on (no-op on LTS)"),
+    _c("pin2off", R, 0, "", _ACK, 0, "", "output pin 2 off (no-op on LTS)"),
+    _c("pin11on", R, 0, "", _ACK, 0, "", "output pin 11 on (no-op on LTS)"),
+    _c("pin11off", R, 0, "", _ACK, 0, "", "output pin 11 off (no-op on LTS)"),
+    _c("pin12on", R, 0, "", _ACK, 0, "", "output pin 12 on (no-op on LTS)"),
+    _c("pin12off", R, 0, "", _ACK, 0, "", "output pin 12 off (no-op on LTS)"),
+    _c("getPin10", R, 0, "", ReplyKind.PIN, 0, "", "read input pin 10 (always 1 on LTS)"),
+    _c("getPin16", R, 0, "", ReplyKind.PIN, 0, "", "read input pin 16 (always 1 on LTS)"),
+    _c("getPin13", R, 0, "", ReplyKind.PIN, 0, "", "read input pin 13 (always 1 on LTS)"),
+    _c("getPin3", R, 0, "", ReplyKind.PIN, 0, "", "read input pin 3 (always 1 on LTS)"),
+    _c("getPin4", R, 0, "", ReplyKind.PIN, 0, "", "read input pin 4 (always 1 on LTS)"),
+    # --- main thread, first chain ---
+    _c("TFtrans_", M, 6, "mm, rad", _ACKNAK, 0, "", "attach a tool: TCP offset from the flange"),
+    _c("startDirectServoJoints", M, 0, "", _ACK, 0, "", "start joint DirectServo"),
+    _c("stDcEEf_", M, 0, "", _ACK, 0, "", "start Cartesian DirectServo"),
+    _c("stVelDcJoint_", M, 0, "", _ACK, 0, "", "start joint velocity servo"),
+    _c(
+        "startSmartImpedneceJoints_",
+        M,
+        7,
+        "kg, mm, N/m, N m/rad, -",
+        _ACK,
+        0,
+        "",
+        "start SmartServo with Cartesian impedance (the server's spelling)",
+    ),
+    _c("handGuiding", M, 0, "", _ACK, 0, "", "hand guiding (stub on LTS: done at once)"),
+    _c("preciseHandGuiding", M, None, "kg, m", _ACK, 0, "", "precise hand guiding (LTS stub)"),
+    # --- main thread, second chain ---
+    _c("doPTPinJS", M, 0, "", ReplyKind.MOTION, 0, "", "PTP to the joint target"),
+    _c("doPTPinCSRelEEF", M, 0, "", ReplyKind.MOTION, 0, "", "line relative to the TCP frame"),
+    _c("doPTPinCSRelBase", M, 0, "", ReplyKind.MOTION, 0, "", "line relative to the base"),
+    _c("doPTPinCSCircle1", M, 0, "", ReplyKind.MOTION, 0, "", "circle through Circ1 to Circ2"),
+    _c("doPTPinCS", M, 0, "", ReplyKind.MOTION, 0, "", "line to the Cartesian target"),
+    _c(
+        "doPTP!inJS_",
+        M,
+        None,
+        "-, N m, N m",
+        ReplyKind.CONDITIONAL_MOTION,
+        0,
+        "",
+        "joint PTP that stops on joint torque conditions",
+    ),
+    _c(
+        "doPTP!inCSRelBase_",
+        M,
+        None,
+        "-, N m, N m",
+        ReplyKind.CONDITIONAL_MOTION,
+        0,
+        "",
+        "relative line with torque conditions (the real server runs an absolute line)",
+    ),
+    _c(
+        "doPTP!inCS_",
+        M,
+        None,
+        "-, N m, N m",
+        ReplyKind.CONDITIONAL_MOTION,
+        0,
+        "",
+        "line with torque conditions",
+    ),
+    _c(
+        "doPTP!CSCircle1_",
+        M,
+        None,
+        "-, N m, N m",
+        ReplyKind.CONDITIONAL_MOTION,
+        0,
+        "",
+        "circle with torque conditions (the real server runs a joint PTP)",
+    ),
+    _c("jRelVel_", M, 1, "fraction or mm/s", _ACKNAK, 0, "", "relative joint / Cartesian speed"),
+    _c("Torques_ext_J", M, 0, "", _VAL, 7, _TORQUE, "external joint torques"),
+    _c("Torques_m_J", M, 0, "", _VAL, 7, _TORQUE, "measured joint torques"),
+    _c("Eef_pos", M, 0, "", _VAL, 6, _POSE, "TCP pose in the base frame", Match.EXACT),
+    _c("Eef_force", M, 0, "", _VAL, 3, "N", "external force at the TCP", Match.EXACT),
+    _c("Eef_moment", M, 0, "", _VAL, 3, _TORQUE, "external moment at the TCP", Match.EXACT),
+)
+
+BY_WIRE: dict[str, Command] = {c.wire: c for c in COMMANDS}
+"""The table indexed by wire name."""
+
+REAL_SERVER_MISDISPATCH: dict[str, str] = {
+    "doPTP!inCSRelBase_": "doPTP!inCS_",
+    "doPTP!CSCircle1_": "doPTP!inJS_",
+}
+"""Commands the real LTS server runs as another command (reference section 3.5)."""
+
+
+def command(wire: str) -> Command:
+    """Return the table entry for a wire name.
+
+    Raises
+    ------
+    KeyError
+        If ``wire`` is not a KST 1.7 LTS command.
+    """
+    return BY_WIRE[wire]
+
+
+def dispatch(line: str) -> Command | None:
+    """Find the command a request line selects, first match in the server's order.
+
+    Returns ``None`` for blank and unknown lines, which the server ignores
+    silently (reference 1.8). The real server's misdispatch of
+    ``doPTP!inCSRelBase_`` and ``doPTP!CSCircle1_`` is not applied here; see
+    :data:`REAL_SERVER_MISDISPATCH`.
+    """
+    if not line:
+        return None
+    for cmd in COMMANDS:
+        if cmd.matches(line):
+            return cmd
+    return None
+
+
+# --- numbers -------------------------------------------------------------------
+
+_JAVA_DOUBLE = re.compile(
+    r"""[+-]?(
+        NaN
+      | Infinity
+      | ( \d+\.?\d* | \.\d+ ) ([eE][+-]?\d+)? [fFdD]?
+    )""",
+    re.VERBOSE,
+)
+
+
+def parse_number(token: str) -> float:
+    """Parse one number as Java ``Double.parseDouble`` does.
+
+    Accepts surrounding white space, an optional sign, decimal and exponent
+    forms (``1e-05``, ``1.0E-4``, ``.5``, ``1.``), ``NaN``, ``Infinity`` and a
+    type suffix (``1.5d``). A literal too large for a double is infinite, as in
+    Java. Hexadecimal floating-point text is not accepted.
+
+    Raises
+    ------
+    KstProtocolError
+        For anything else, e.g. a comma decimal ``0,5``, an empty token, ``inf``.
+    """
+    text = token.strip()
+    if not _JAVA_DOUBLE.fullmatch(text):
+        raise KstProtocolError(f"not a number: {token[:40]!r}")
+    if text[-1] in "fFdD":
+        text = text[:-1]
+    return float(text)
+
+
+def format_number(x: float) -> str:
+    """Format a number as Java ``Double.toString`` does.
+
+    Plain decimal with at least one fractional digit for 1e-3 <= |x| < 1e7,
+    otherwise ``d.dddE<exp>``; ``0.0``, ``-0.0``, ``NaN``, ``Infinity``,
+    ``-Infinity``. The digits are the shortest that round-trip (Python ``repr``).
+    """
+    if math.isnan(x):
+        return "NaN"
+    if math.isinf(x):
+        return "Infinity" if x > 0 else "-Infinity"
+    if x == 0.0:
+        return "-0.0" if math.copysign(1.0, x) < 0 else "0.0"
+    if 1e-3 <= abs(x) < 1e7:
+        return repr(float(x))  # Python prints this range as plain decimal too
+    _, digit_tuple, exponent = Decimal(repr(abs(float(x)))).normalize().as_tuple()
+    assert isinstance(exponent, int)
+    digits = "".join(map(str, digit_tuple))
+    sign = "-" if x < 0 else ""
+    return f"{sign}{digits[0]}.{digits[1:] or '0'}E{exponent + len(digits) - 1}"
+
+
+def format_request_number(x: float) -> str:
+    """Format a request argument: shortest round-trip decimal text, ``.`` as separator.
+
+    Raises
+    ------
+    KstProtocolError
+        For NaN and infinities: the real server would pass them to Sunrise or
+        move at full step toward a limit (reference 4.6), so they never leave
+        the client.
+    """
+    if not math.isfinite(x):
+        raise KstProtocolError(f"refusing to send a non-finite number: {x!r}")
+    text = repr(float(x))
+    return "0.0" if text == "-0.0" else text
+
+
+# --- requests ------------------------------------------------------------------
+
+
+def build(wire: str, values: Iterable[float] = ()) -> bytes:
+    """Build one request line.
+
+    Parameters
+    ----------
+    wire : str
+        A wire name from :data:`COMMANDS`.
+    values : iterable of float
+        The arguments, in the units of the command; each is written followed by
+        ``_`` (the trailing ``_`` the clients always send).
+
+    Returns
+    -------
+    bytes
+        The ASCII line including its LF.
+
+    Raises
+    ------
+    KeyError
+        For an unknown command.
+    KstProtocolError
+        For a wrong argument count or a non-finite value.
+    """
+    cmd = command(wire)
+    args = [float(v) for v in values]
+    if cmd.n_args is None:
+        if len(args) % 3 or len(args) > 21:
+            raise KstProtocolError(f"{wire} takes up to 7 (joint, min, max) triples")
+    elif len(args) != cmd.n_args:
+        raise KstProtocolError(f"{wire} takes {cmd.n_args} numbers, got {len(args)}")
+    body = "".join(f"{format_request_number(v)}_" for v in args)
+    return f"{wire}{body}\n".encode("ascii")
+
+
+@dataclass(frozen=True)
+class Request:
+    """A request line as the server understands it.
+
+    Attributes
+    ----------
+    command : Command
+        The table entry the line selects.
+    values : tuple of float
+        The numbers after the name, split on runs of ``_`` as Java's
+        ``StringTokenizer`` does. May be fewer or more than ``command.n_args``;
+        the server decides what to do with a wrong count.
+    """
+
+    command: Command
+    values: tuple[float, ...]
+
+
+def parse_request(line: str) -> Request | None:
+    """Parse a request line; ``None`` for blank and unknown lines.
+
+    Raises
+    ------
+    KstProtocolError
+        If the line selects a command but carries a token that is not a number
+        (the real server dies or ``nak``s on these, reference 4.6).
+    """
+    cmd = dispatch(line)
+    if cmd is None:
+        return None
+    if cmd.n_args == 0:
+        return Request(cmd, ())
+    rest = line[len(cmd.wire) :]
+    tokens = [t for t in rest.split("_") if t != ""]
+    return Request(cmd, tuple(parse_number(t) for t in tokens))
+
+
+# --- replies -------------------------------------------------------------------
+
+DONE = "done"
+NAK = "nak"
+INTERRUPTED = "interrupted"
+
+
+def format_values(values: Sequence[float]) -> bytes:
+    """Format a numeric reply line: each value as Java prints it, followed by ``_``, then LF."""
+    return ("".join(f"{format_number(float(v))}_" for v in values) + "\n").encode("ascii")
+
+
+def format_word(word: str) -> bytes:
+    """Format a one-word reply (``done``, ``nak``, ``interrupted``)."""
+    return f"{word}\n".encode("ascii")
+
+
+PIN_REPLY = b"1\n\n"
+"""The ``getPin…`` reply of the LTS server, with its double LF."""
+
+
+def parse_values(line: str, count: int) -> tuple[float, ...]:
+    """Parse a numeric reply line of exactly ``count`` numbers.
+
+    The trailing ``_`` is optional; white space around tokens is ignored.
+
+    Raises
+    ------
+    KstProtocolError
+        If the line holds a word (``nak``, ``done``), another count, or a token
+        that is not a number.
+    """
+    tokens = [t for t in line.strip().split("_") if t.strip() != ""]
+    if len(tokens) != count:
+        raise KstProtocolError(f"expected {count} numbers, got {len(tokens)}: {line[:80]!r}")
+    return tuple(parse_number(t) for t in tokens)
+
+
+def parse_word(line: str, allowed: Sequence[str]) -> str:
+    """Parse a one-word reply and check it is one of ``allowed``.
+
+    Returns the word; the caller turns ``nak`` into :class:`~kstpy.errors.KstRefusedError`.
+
+    Raises
+    ------
+    KstProtocolError
+        If the line is not one of the allowed words.
+    """
+    word = line.strip()
+    if word not in allowed:
+        raise KstProtocolError(f"expected one of {', '.join(allowed)}, got {line[:80]!r}")
+    return word
+
+
+# --- framing -------------------------------------------------------------------
+
+
+class LineTooLong(KstProtocolError):
+    """A line exceeded :data:`MAX_LINE_BYTES`."""
+
+
+class LineSplitter:
+    """Split a byte stream into lines: LF, CRLF or lone CR; blank lines skipped.
+
+    Parameters
+    ----------
+    max_line : int
+        Longest line kept, in bytes, without its terminator.
+    discard_long : bool
+        ``False`` (the client): an over-long line raises :class:`LineTooLong`.
+        ``True`` (the server): an over-long line is dropped as its bytes arrive,
+        never buffered whole, and reported once by :meth:`feed`'s caller through
+        :attr:`dropped`.
+    """
+
+    def __init__(self, max_line: int = MAX_LINE_BYTES, *, discard_long: bool = False) -> None:
+        self._max = max_line
+        self._discard_long = discard_long
+        self._buffer = bytearray()
+        self._skipping = False
+        self.dropped = 0
+        """Count of over-long lines dropped so far (``discard_long=True`` only)."""
+
+    def feed(self, data: bytes) -> list[bytes]:
+        """Add received bytes; return the complete, non-blank lines they finish."""
+        lines: list[bytes] = []
+        start = 0
+        n = len(data)
+        while start < n:
+            end = _find_terminator(data, start)
+            if end < 0:
+                self._append(data[start:])
+                break
+            self._append(data[start:end])
+            if self._skipping:
+                self._skipping = False
+            elif self._buffer:
+                lines.append(bytes(self._buffer))
+            self._buffer.clear()
+            start = end + 1
+        return lines
+
+    def _append(self, chunk: bytes) -> None:
+        if self._skipping or not chunk:
+            return
+        if len(self._buffer) + len(chunk) > self._max:
+            self._buffer.clear()
+            if not self._discard_long:
+                raise LineTooLong(f"line longer than {self._max} bytes")
+            self._skipping = True
+            self.dropped += 1
+            return
+        self._buffer += chunk
+
+
+def _find_terminator(data: bytes, start: int) -> int:
+    lf = data.find(b"\n", start)
+    cr = data.find(b"\r", start)
+    if lf < 0:
+        return cr
+    if cr < 0:
+        return lf
+    return min(lf, cr)
+
+
+def decode_line(raw: bytes) -> str:
+    """Decode a line as ASCII.
+
+    Raises
+    ------
+    KstProtocolError
+        For bytes outside ASCII (the protocol never uses them).
+    """
+    try:
+        return raw.decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise KstProtocolError(f"non-ASCII bytes in line: {raw[:40]!r}") from exc
