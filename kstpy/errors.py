@@ -32,7 +32,7 @@ class KstRefusedError(KstError, RuntimeError):
     """
 
 
-class KstConnectionLost(KstError, ConnectionError):
+class KstConnectionLostError(KstError, ConnectionError):
     """The TCP connection closed or failed; every pending call gets this error."""
 
 

@@ -495,7 +495,7 @@ def parse_word(line: str, allowed: Sequence[str]) -> str:
 # --- framing -------------------------------------------------------------------
 
 
-class LineTooLong(KstProtocolError):
+class LineTooLongError(KstProtocolError):
     """A line exceeded :data:`MAX_LINE_BYTES`."""
 
 
@@ -507,7 +507,7 @@ class LineSplitter:
     max_line : int
         Longest line kept, in bytes, without its terminator.
     discard_long : bool
-        ``False`` (the client): an over-long line raises :class:`LineTooLong`.
+        ``False`` (the client): an over-long line raises :class:`LineTooLongError`.
         ``True`` (the server): an over-long line is dropped as its bytes arrive,
         never buffered whole, and reported once by :meth:`feed`'s caller through
         :attr:`dropped`.
@@ -546,7 +546,7 @@ class LineSplitter:
         if len(self._buffer) + len(chunk) > self._max:
             self._buffer.clear()
             if not self._discard_long:
-                raise LineTooLong(f"line longer than {self._max} bytes")
+                raise LineTooLongError(f"line longer than {self._max} bytes")
             self._skipping = True
             self.dropped += 1
             return
