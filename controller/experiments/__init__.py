@@ -1,0 +1,1 @@
+"""Reproducible experiments: the paper's simulation and comparisons of the learning laws."""
