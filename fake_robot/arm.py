@@ -1,0 +1,200 @@
+"""The simulated arm's contract (:class:`Arm`) and the ideal position-controlled arm.
+
+The KST server turns each KST mode into a joint position set-point per physics step (the Sunrise
+servo destination) and calls :meth:`Arm.step` with it; between steps it reads the measured state.
+Two arms implement the contract:
+
+* :class:`KinematicArm` (here): follows the set-point exactly, only clipped to the joint velocity
+  limits; its torques are the gravity torques of the URDF (Pinocchio). For fast protocol tests.
+* :class:`fake_robot.dynamics.PinocchioArm`: rigid-body dynamics under a stiff joint impedance,
+  with friction, saturation, joint stops and a patient on the handle.
+
+Set-points are checked before they reach any state: a non-finite value, a wrong shape or a value
+outside the datasheet joint range raises :class:`UnsafeCommandError`, and the arm is unchanged.
+"""
+
+from __future__ import annotations
+
+from operator import le
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
+
+from kstpy.models import RobotModel, load_model, pinocchio_model
+
+__all__ = ["Arm", "KinematicArm", "UnsafeCommandError", "check_joint_positions"]
+
+PHYSICS_DT = 1e-3
+"""Default physics step [s]: the Sunrise servo cycle."""
+
+
+class UnsafeCommandError(ValueError):
+    """A joint position set-point that must not reach the arm (NaN, inf, shape, range)."""
+
+
+class Arm(Protocol):
+    """A simulated arm advanced in fixed physics steps of ``physics_dt`` seconds."""
+
+    physics_dt: float
+    """Physics step [s], 1e-3."""
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Measured joint positions, shape (7,), rad (a copy)."""
+        ...
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Measured joint velocities, shape (7,), rad/s (a copy)."""
+        ...
+
+    def step(self, q_dest: NDArray[np.float64]) -> None:
+        """Advance one physics step toward the joint position set-point ``q_dest`` (7,), rad.
+
+        Raises :class:`UnsafeCommandError` (and leaves the arm unchanged) for a set-point that is
+        not finite or outside the joint range.
+        """
+        ...
+
+    def measured_torques(self) -> NDArray[np.float64]:
+        """Joint torques as the joint torque sensors read them, shape (7,), N m."""
+        ...
+
+    def external_torques(self) -> NDArray[np.float64]:
+        """Joint torques from the patient / environment, shape (7,), N m."""
+        ...
+
+    def flange_pose(self) -> NDArray[np.float64]:
+        """Flange pose in the base frame, shape (4, 4), homogeneous, metres."""
+        ...
+
+    def external_wrench(self) -> NDArray[np.float64]:
+        """Wrench on the flange, shape (6,): force [N] then moment [N m], base frame."""
+        ...
+
+    def reset(self, q: NDArray[np.float64]) -> None:
+        """Place the arm at rest at ``q`` (7,), rad."""
+        ...
+
+    def start_session(self) -> None:
+        """A new training repetition begins (servo start): the patient draws its variation."""
+        ...
+
+
+def check_joint_positions(
+    q: ArrayLike, model: RobotModel, what: str = "set-point"
+) -> NDArray[np.float64]:
+    """Return ``q`` as a float array if it is a safe joint position, else raise.
+
+    Parameters
+    ----------
+    q : array_like, shape (7,), rad
+        Joint positions to check.
+    model : RobotModel
+        Supplies the joint range (datasheet, inclusive).
+    what : str
+        What ``q`` is, for the error message.
+
+    Returns
+    -------
+    ndarray, shape (7,), rad
+        ``q`` as float64 (the same object if it already was one).
+
+    Raises
+    ------
+    UnsafeCommandError
+        If ``q`` has the wrong shape, a non-finite value or a value outside the range; the
+        message names the joint and the value.
+    """
+    array = np.asarray(q, dtype=np.float64)
+    if array.shape != model.position_max.shape:
+        raise UnsafeCommandError(
+            f"{what} has shape {array.shape}, expected {model.position_max.shape}"
+        )
+    values = array.tolist()
+    # NaN fails both comparisons, +-inf fails one: one pass in C catches all three.
+    if not (
+        all(map(le, model.position_min.tolist(), values))
+        and all(map(le, values, model.position_max.tolist()))
+    ):
+        for name, value, low, high in zip(
+            model.joint_names, values, model.position_min, model.position_max, strict=True
+        ):
+            if not low <= value <= high:
+                raise UnsafeCommandError(
+                    f"{what} for joint {name} is {value!r} rad, outside [{low:.4f}, {high:.4f}]"
+                )
+    return array
+
+
+class KinematicArm:
+    """An ideal position-controlled arm: it moves to the set-point within one step.
+
+    Each step moves every joint to the set-point, clipped to ``velocity_max * physics_dt``.
+    Torque sensors read the URDF gravity torques (Pinocchio, zero velocity and acceleration);
+    there is no patient, so external torques and wrench are zero.
+
+    Parameters
+    ----------
+    model : RobotModel, optional
+        The robot; default ``load_model("iiwa7_r800")``.
+    physics_dt : float
+        Physics step [s].
+    """
+
+    def __init__(self, model: RobotModel | None = None, *, physics_dt: float = PHYSICS_DT) -> None:
+        if not physics_dt > 0.0:
+            raise ValueError(f"physics_dt must be positive, got {physics_dt!r} s")
+        self.model = model if model is not None else load_model()
+        self.physics_dt = physics_dt
+        self._pin_model = pinocchio_model(self.model)
+        self._pin_data = self._pin_model.createData()
+        self._flange_id = self._pin_model.getFrameId(self.model.flange_frame)
+        self._max_step = self.model.velocity_max * physics_dt
+        self._q = np.array(self.model.homes["zero"], dtype=np.float64)
+        self._dq = np.zeros_like(self._q)
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Joint positions, shape (7,), rad (a copy)."""
+        return self._q.copy()
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Joint velocities over the last step, shape (7,), rad/s (a copy)."""
+        return self._dq.copy()
+
+    def step(self, q_dest: NDArray[np.float64]) -> None:
+        """Move toward ``q_dest`` (7,), rad, by at most ``velocity_max * physics_dt``."""
+        target = check_joint_positions(q_dest, self.model)
+        increment = np.clip(target - self._q, -self._max_step, self._max_step)
+        self._q += increment
+        np.divide(increment, self.physics_dt, out=self._dq)
+
+    def measured_torques(self) -> NDArray[np.float64]:
+        """Gravity torques at the current posture, shape (7,), N m."""
+        gravity = pin.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q)
+        return np.array(gravity, dtype=np.float64)
+
+    def external_torques(self) -> NDArray[np.float64]:
+        """Zero, shape (7,), N m: the kinematic arm has no patient."""
+        return np.zeros(self.model.dof)
+
+    def flange_pose(self) -> NDArray[np.float64]:
+        """Flange pose in the base frame, shape (4, 4), metres."""
+        pin.framesForwardKinematics(self._pin_model, self._pin_data, self._q)
+        return np.array(self._pin_data.oMf[self._flange_id].homogeneous, dtype=np.float64)
+
+    def external_wrench(self) -> NDArray[np.float64]:
+        """Zero, shape (6,): force N, moment N m."""
+        return np.zeros(6)
+
+    def reset(self, q: NDArray[np.float64]) -> None:
+        """Place the arm at rest at ``q`` (7,), rad."""
+        self._q[:] = check_joint_positions(q, self.model, what="reset posture")
+        self._dq[:] = 0.0
+
+    def start_session(self) -> None:
+        """Nothing to draw: the kinematic arm has no patient."""
