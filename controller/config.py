@@ -1,0 +1,295 @@
+"""The daemon's configuration: one YAML file, validated on load with clear messages.
+
+Every section is a frozen pydantic model that forbids unknown keys, so a typo
+(``velocity_fration``) is an error, not a silently ignored setting. Errors are
+collected and reported one per line as ``section.key: what is wrong``
+(DESIGN section 5.1). pydantic is used because nested validation with key paths,
+ranges and literal choices is exactly what it does well; writing that by hand
+would be longer and less complete.
+
+Relative paths in the file (``service.state_dir``, ``telemetry.path``,
+``session.trajectory`` when it names a file) are resolved against the folder of
+the config file, so a config and its data can move together.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "ControlConfig",
+    "LoggingConfig",
+    "RobotConfig",
+    "SafetyConfig",
+    "ServiceConfig",
+    "SessionConfig",
+    "TelemetrySection",
+    "load_config",
+]
+
+LAW_NAMES = ("uchailc", "mfailc")
+
+
+class ConfigError(ValueError):
+    """The configuration file cannot be used; the message says which value and why."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RobotConfig(_Section):
+    """Where the KST server is and how to talk to it."""
+
+    host: str = "127.0.0.1"
+    """Address of the KST server (the robot cabinet, or the simulator)."""
+    port: int = Field(30001, ge=1, le=65535)
+    model: Literal["iiwa7_r800", "iiwa14_r820"] = "iiwa7_r800"
+    connect_timeout: float = Field(3.0, gt=0, le=60)
+    """s, TCP connect."""
+    reply_timeout: float = Field(3.0, gt=0, le=60)
+    """s, every non-motion call outside streaming."""
+    motion_timeout: float = Field(120.0, gt=0, le=600)
+    """s, completion of a PTP motion."""
+    servo_settle: float = Field(0.3, ge=0, le=2)
+    """s, wait after the servo start acknowledgement (the server resets its target after it)."""
+    ptp_rel_vel: float = Field(0.1, gt=0, le=0.5)
+    """Fraction of the joint speed limits for PTP motions (homing, start posture)."""
+    home: str | list[float] = "trajectory-start"
+    """``trajectory-start``, a posture name of the robot model, or 7 joint angles in rad."""
+
+    @field_validator("home")
+    @classmethod
+    def _home_shape(cls, value: str | list[float]) -> str | list[float]:
+        if isinstance(value, list) and (
+            len(value) != 7 or not all(math.isfinite(v) for v in value)
+        ):
+            raise ValueError("must be 7 finite joint angles in rad")
+        return value
+
+
+class ControlConfig(_Section):
+    """Timing of the streaming loop (DESIGN section 4)."""
+
+    period: float = Field(1 / 30, gt=0.002, le=0.1)
+    """s, one control period (the paper streams at 30 Hz)."""
+    pace: Literal["realtime", "asap"] = "realtime"
+    """``asap`` does not wait for deadlines; allowed only against a loopback simulator."""
+    reply_timeout_periods: float = Field(3.0, ge=1, le=30)
+    """Servo reply timeout, in periods."""
+    overrun_fraction: float = Field(0.1, gt=0, le=1)
+    """A tick later than this share of the period counts as an overrun."""
+
+
+class SessionConfig(_Section):
+    """What a run does when ``kst-ctl run`` names nothing else."""
+
+    trajectory: str = "circle"
+    law: Literal["uchailc", "mfailc"] = "uchailc"
+    iterations: int = Field(10, ge=1, le=1000)
+    initial_input: Literal["desired", "posture"] = "desired"
+    """u_1: the desired trajectory, or the paper's constant start posture."""
+    converge_max_error_rate: float | None = Field(None, gt=0)
+    """Stop once every joint's eq. (46) rate is at or under this (``None``: never)."""
+    converge_max_abs_error_rad: float | None = Field(None, gt=0)
+    """Stop once every joint's max |error| is at or under this, rad (``None``: never)."""
+
+
+class SafetyConfig(_Section):
+    """Limits every target must pass before it reaches the wire (DESIGN section 5)."""
+
+    position_margin_deg: float = Field(5.0, ge=0, le=30)
+    """deg kept free inside each datasheet joint range."""
+    velocity_fraction: float = Field(0.5, gt=0, le=1)
+    """Share of each datasheet joint speed a target step may use per period."""
+    tracking_error_max_rad: float = Field(0.25, gt=0, le=1)
+    """rad, largest |measured - commanded| while streaming before the iteration aborts."""
+    guard_policy: Literal["saturate", "refuse"] = "saturate"
+    """Learned inputs outside the limits: clip them and record, or refuse the iteration."""
+    rate_floor_rad: float = Field(0.05, gt=0, le=1)
+    """rad, floor of |y_d| in the eq. (46) error rate."""
+
+
+class ServiceConfig(_Section):
+    """Where the daemon keeps its socket and its runs."""
+
+    socket: Path = Path("/run/kst-controller/control.sock")
+    state_dir: Path = Path("/var/lib/kst-controller")
+    socket_mode: int = Field(0o660, ge=0, le=0o660)
+    """Permissions of the control socket; others never get access."""
+
+    @field_validator("socket_mode")
+    @classmethod
+    def _no_other_access(cls, value: int) -> int:
+        if value & 0o007:
+            raise ValueError("must not give access to others (at most 0o660)")
+        return value
+
+
+class TelemetrySection(_Section):
+    """The live Rerun view (DESIGN section 7)."""
+
+    mode: Literal["off", "spawn", "connect", "serve", "save"] = "off"
+    url: str | None = None
+    """``connect``: the viewer's gRPC URL."""
+    path: Path | None = None
+    """``save``: the ``.rrd`` file; a folder gets one file per run."""
+    web_port: int = Field(9090, ge=1, le=65535)
+    grpc_port: int = Field(9876, ge=1, le=65535)
+    bind: str = "127.0.0.1"
+
+
+class LoggingConfig(_Section):
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    json_lines: bool | None = None
+    """``None``: JSON when stderr is not a terminal (journald), console on one."""
+
+
+class Config(_Section):
+    """The whole configuration file."""
+
+    robot: RobotConfig = RobotConfig()
+    control: ControlConfig = ControlConfig()
+    session: SessionConfig = SessionConfig()
+    safety: SafetyConfig = SafetyConfig()
+    service: ServiceConfig = ServiceConfig()
+    telemetry: TelemetrySection = TelemetrySection()
+    logging: LoggingConfig = LoggingConfig()
+    laws: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    """Parameters of each law by name, as :func:`controller.laws.law_from_config` takes them."""
+    trajectories_dir: Path | None = None
+    """Folder of trajectory configs; ``None``: the project's ``configs/trajectories``."""
+
+    @field_validator("laws")
+    @classmethod
+    def _known_laws(cls, value: dict[str, dict[str, Any]]) -> dict[str, dict[str, Any]]:
+        unknown = sorted(set(value) - set(LAW_NAMES))
+        if unknown:
+            raise ValueError(f"unknown law {unknown[0]!r}; known: {', '.join(LAW_NAMES)}")
+        return value
+
+    def is_loopback_robot(self) -> bool:
+        """Whether the robot address is on this machine (``asap`` pacing needs it)."""
+        return is_loopback(self.robot.host)
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is ``localhost`` or an address in 127.0.0.0/8 or ::1."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def load_config(path: Path | None, overrides: Mapping[str, Any] | None = None) -> Config:
+    """Read, merge and validate a configuration.
+
+    Parameters
+    ----------
+    path : Path or None
+        YAML file; ``None`` uses the built-in defaults only.
+    overrides : mapping, optional
+        Dotted keys that replace values of the file, e.g.
+        ``{"service.socket": "/tmp/s.sock", "robot.port": 30002}`` (the
+        command-line options of ``kst-controller``).
+
+    Raises
+    ------
+    ConfigError
+        For a missing or unreadable file, YAML syntax, unknown keys, wrong types,
+        out-of-range values, ``asap`` pacing against a robot that is not on
+        loopback, or law parameters the law refuses. One line per problem.
+    """
+    raw: dict[str, Any] = {}
+    base = Path.cwd()
+    if path is not None:
+        base = path.resolve().parent
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
+        try:
+            loaded = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
+        if loaded is not None and not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: the top level must be a mapping of sections")
+        raw = loaded or {}
+    for dotted, value in (overrides or {}).items():
+        _set_dotted(raw, dotted, value)
+    try:
+        config = Config.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(_format_errors(path, exc)) from None
+    config = _resolve_paths(config, base)
+    _check_cross_fields(config, path)
+    return config
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    *parents, leaf = dotted.split(".")
+    node = tree
+    for key in parents:
+        child = node.get(key)
+        if not isinstance(child, dict):
+            child = {}
+            node[key] = child
+        node = child
+    node[leaf] = value
+
+
+def _format_errors(path: Path | None, exc: ValidationError) -> str:
+    where = f"{path}: " if path is not None else ""
+    lines = []
+    for error in exc.errors():
+        key = ".".join(str(part) for part in error["loc"])
+        shown = error.get("input")
+        got = "" if isinstance(shown, dict) else f" (got {shown!r})"
+        message = error["msg"].replace("Value error, ", "")
+        lines.append(f"{where}{key}: {message}{got}")
+    return "\n".join(lines)
+
+
+def _resolve_paths(config: Config, base: Path) -> Config:
+    def resolve(p: Path) -> Path:
+        return p if p.is_absolute() else (base / p).resolve()
+
+    service = config.service.model_copy(
+        update={
+            "socket": resolve(config.service.socket),
+            "state_dir": resolve(config.service.state_dir),
+        }
+    )
+    telemetry = config.telemetry
+    if telemetry.path is not None:
+        telemetry = telemetry.model_copy(update={"path": resolve(telemetry.path)})
+    trajectories_dir = config.trajectories_dir
+    if trajectories_dir is not None:
+        trajectories_dir = resolve(trajectories_dir)
+    return config.model_copy(
+        update={"service": service, "telemetry": telemetry, "trajectories_dir": trajectories_dir}
+    )
+
+
+def _check_cross_fields(config: Config, path: Path | None) -> None:
+    where = f"{path}: " if path is not None else ""
+    if config.control.pace == "asap" and not config.is_loopback_robot():
+        raise ConfigError(
+            f"{where}control.pace: 'asap' is allowed only against a simulator on loopback "
+            f"(robot.host is {config.robot.host!r})"
+        )
+    if config.telemetry.mode == "save" and config.telemetry.path is None:
+        raise ConfigError(f"{where}telemetry.path: required when telemetry.mode is 'save'")
+    if config.telemetry.mode == "connect" and not config.telemetry.url:
+        raise ConfigError(f"{where}telemetry.url: required when telemetry.mode is 'connect'")

@@ -1,0 +1,641 @@
+"""The controller daemon: state machine, learning runs, control socket, sd_notify.
+
+``kst-controller --config FILE`` runs in the foreground (systemd runs it, see
+``configs/systemd/kst-controller.service``). It owns one KST connection, the
+run store and the live telemetry, and obeys ``kst-ctl`` over a Unix socket.
+
+States: ``idle`` -> ``homing`` -> ``idle`` -> ``running`` -> ``stopping`` ->
+``idle``; any fault -> ``fault``. The daemon starts disarmed (``idle``) after a
+restart and never resumes an interrupted iteration by itself; ``run`` continues
+the latest run from its last completed iteration (DESIGN section 5.4). ``run`` is
+refused in ``fault``: ``home`` clears a fault once the robot answers again.
+
+Control protocol (JSON lines over the Unix socket, one request per line, one
+reply per request, at most :data:`MAX_REQUEST_BYTES` per line):
+
+=================================================  ======================================
+request                                            reply
+=================================================  ======================================
+``{"cmd": "status"}``                              ``{"ok": true, "status": {...}}``
+``{"cmd": "home"}``                                ``{"ok": true, "state": "homing"}``
+``{"cmd": "run", "iterations": N, "trajectory":``  ``{"ok": true, "run_id": ..., "from_iteration":
+``"circle", "law": "uchailc", "new": false}``      k, "iterations_planned": K}``
+``{"cmd": "stop"}``                                ``{"ok": true, "state": "stopping"}``
+anything else                                      ``{"ok": false, "error": "..."}``
+=================================================  ======================================
+
+``home`` and ``run`` return once accepted; ``status`` shows their progress.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+import kstpy
+from controller.config import Config, ConfigError, load_config
+from controller.engine import IterationAborted, IterationEngine, IterationStopped
+from controller.laws import LawState, law_from_config
+from controller.log import configure_logging, get_logger
+from controller.metrics import IterationMetrics, converged, iteration_metrics
+from controller.notify import SystemdNotifier
+from controller.safety import SafetyLimits, SafetyViolation
+from controller.store import IterationRecord, Run, RunStore, StoreError
+from controller.telemetry import Telemetry, TelemetryConfig
+from controller.trajectories import JointTrajectory, initial_input, load_trajectory
+from kstpy.errors import KstError
+from kstpy.models import RobotModel, load_model
+
+__all__ = ["MAX_REQUEST_BYTES", "Daemon", "main"]
+
+MAX_REQUEST_BYTES = 65536
+log = get_logger("controller.service")
+
+
+@dataclass
+class _Progress:
+    k: int
+    tick: int
+    ticks: int
+    started: float
+
+
+class Daemon:
+    """The daemon's core: one robot connection, one active run, a small state machine.
+
+    Parameters
+    ----------
+    config : Config
+        Validated configuration.
+    notifier : SystemdNotifier, optional
+        sd_notify channel (a no-op outside systemd).
+    """
+
+    def __init__(self, config: Config, notifier: SystemdNotifier | None = None) -> None:
+        self.config = config
+        self.model: RobotModel = load_model(config.robot.model)
+        self.limits = SafetyLimits.from_model(
+            self.model,
+            position_margin=np.deg2rad(config.safety.position_margin_deg),
+            velocity_fraction=config.safety.velocity_fraction,
+            period=config.control.period,
+            tracking_error_max=config.safety.tracking_error_max_rad,
+        )
+        self.engine = IterationEngine(config, self.limits)
+        self.store = RunStore(config.service.state_dir)
+        self.notifier = notifier or SystemdNotifier()
+        self.telemetry = Telemetry(
+            TelemetryConfig(
+                mode=config.telemetry.mode,
+                url=config.telemetry.url,
+                path=config.telemetry.path,
+                web_port=config.telemetry.web_port,
+                grpc_port=config.telemetry.grpc_port,
+                bind=config.telemetry.bind,
+            ),
+            model=self.model,
+            recording_id=f"kst-controller-{int(time.time())}",
+        )
+        self.state = "idle"
+        self.fault: str | None = None
+        self.run: Run | None = None
+        self.last_metrics: IterationMetrics | None = None
+        self.last_guard: dict[str, Any] | None = None
+        self.last_timing: dict[str, float] | None = None
+        self.progress: _Progress | None = None
+        self._robot: Any = None
+        self._stop = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._last_watchdog = 0.0
+
+    # --- lifecycle -------------------------------------------------------------
+
+    def recover(self) -> None:
+        """Load what the store knows (after a start or restart): disarmed, nothing moves."""
+        self.run = self.store.latest_run()
+        if self.run is None:
+            return
+        record = self.run.last_record()
+        if record is not None:
+            self.last_metrics = record.metrics
+        for path in self.run.quarantined():
+            log.warning("store.quarantined", path=str(path))
+        log.info(
+            "service.recovered",
+            run_id=self.run.run_id,
+            completed=self.run.completed_iterations(),
+        )
+
+    async def shutdown(self) -> None:
+        """Stop safely: end the running iteration held, close the robot, flush telemetry."""
+        self.notifier.stopping()
+        if self._task is not None and not self._task.done():
+            self._stop.set()
+            with contextlib.suppress(Exception):
+                await self._task
+        await self._disconnect()
+        self.telemetry.close()
+        log.info("service.stopped")
+
+    # --- commands --------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """The status object of ``kst-ctl status --json``."""
+        completed = self.run.completed_iterations() if self.run is not None else []
+        metrics = self.last_metrics.to_dict() if self.last_metrics is not None else None
+        progress = None
+        if self.progress is not None:
+            p = self.progress
+            remaining_ticks = (self._planned() - p.k) * p.ticks + (p.ticks - p.tick)
+            progress = {
+                "iteration": p.k,
+                "tick": p.tick,
+                "ticks": p.ticks,
+                "eta_s": self._eta(remaining_ticks),
+            }
+        manifest = self.run.manifest if self.run is not None else {}
+        return {
+            "state": self.state,
+            "fault": self.fault,
+            "run_id": self.run.run_id if self.run is not None else None,
+            "law": manifest.get("law"),
+            "trajectory": manifest.get("trajectory"),
+            "iteration": completed[-1] if completed else 0,
+            "iterations_planned": self._planned(),
+            "last_metrics": metrics,
+            "progress": progress,
+            "guard": self.last_guard,
+            "timing": self.last_timing,
+            "robot": f"{self.config.robot.host}:{self.config.robot.port}",
+            "connected": self._robot is not None,
+            "pace": self.config.control.pace,
+        }
+
+    def home(self) -> dict[str, Any]:
+        """Start homing: connect (again) and PTP to the home posture; clears a fault."""
+        if self.state in ("homing", "running", "stopping"):
+            raise CommandError(f"busy: {self.state}")
+        self.state = "homing"
+        self._stop.clear()
+        self._task = asyncio.create_task(self._home())
+        return {"state": self.state}
+
+    def start_run(
+        self,
+        iterations: int,
+        *,
+        trajectory: str | None = None,
+        law: str | None = None,
+        new: bool = False,
+    ) -> dict[str, Any]:
+        """Accept ``iterations`` more iterations of the current run, or of a new one."""
+        if self.state == "fault":
+            raise CommandError(f"fault: {self.fault}; clear it with `kst-ctl home`")
+        if self.state != "idle":
+            raise CommandError(f"busy: {self.state}")
+        if not 1 <= iterations <= 1000:
+            raise CommandError("iterations: must be 1 to 1000")
+        manifest = self.run.manifest if self.run is not None else {}
+        trajectory_name = trajectory or manifest.get("trajectory") or self.config.session.trajectory
+        law_name = law or manifest.get("law") or self.config.session.law
+        if law_name not in ("uchailc", "mfailc"):
+            raise CommandError(f"law: unknown {law_name!r}; known: uchailc, mfailc")
+        fresh = (
+            new
+            or self.run is None
+            or trajectory_name != manifest.get("trajectory")
+            or law_name != manifest.get("law")
+        )
+        try:
+            traj = self._trajectory(trajectory_name)
+        except (ValueError, OSError) as exc:
+            raise CommandError(f"trajectory: {exc}") from exc
+        if fresh:
+            self.run = self.store.create_run(
+                law=law_name,
+                trajectory_name=trajectory_name,
+                trajectory_t=traj.t,
+                trajectory_q=traj.q,
+                config=self.config.model_dump(mode="json"),
+                iterations_planned=iterations,
+            )
+            self.last_metrics = None
+        assert self.run is not None
+        done = self.run.completed_iterations()
+        planned = (done[-1] if done else 0) + iterations
+        self.run.update_manifest(iterations_planned=planned)
+        self.state = "running"
+        self.fault = None
+        self._stop.clear()
+        self._task = asyncio.create_task(self._run(self.run, traj, law_name, planned))
+        log.info(
+            "run.accepted", run_id=self.run.run_id, from_iteration=len(done) + 1, planned=planned
+        )
+        return {
+            "run_id": self.run.run_id,
+            "from_iteration": (done[-1] if done else 0) + 1,
+            "iterations_planned": planned,
+        }
+
+    def stop(self) -> dict[str, Any]:
+        """Ask the running iteration to end, held, within one period."""
+        if self.state in ("running", "homing"):
+            self._stop.set()
+            if self.state == "running":
+                self.state = "stopping"
+        return {"state": self.state}
+
+    # --- background work -------------------------------------------------------
+
+    async def _home(self) -> None:
+        try:
+            robot = await self._connect()
+            q_home = self._home_posture()
+            await asyncio.wait_for(
+                self.engine.go_to(robot, q_home), self.config.robot.motion_timeout
+            )
+        except (KstError, OSError, TimeoutError, SafetyViolation, ValueError) as exc:
+            await self._enter_fault(f"homing: {exc}")
+            return
+        self.fault = None
+        self.state = "idle"
+        log.info("homing.finished", q=np.round(q_home, 4).tolist())
+
+    async def _run(self, run: Run, traj: JointTrajectory, law_name: str, planned: int) -> None:
+        law = law_from_config(law_name, self.config.laws.get(law_name, {}), n_joints=7)
+        record = run.last_record()
+        if record is not None:
+            state = LawState.from_dict(record.law_state)
+        else:
+            u1 = initial_input(traj, self.config.session.initial_input)
+            state = law.initial_state(u1, traj.q)
+        try:
+            robot = await self._connect()
+            while state.k <= planned:
+                if self._stop.is_set():
+                    break
+                state = await self._iteration(run, robot, law, state, traj)
+                if self._converged():
+                    log.info("run.converged", run_id=run.run_id, iteration=state.k - 1)
+                    break
+        except IterationStopped as exc:
+            log.info("iteration.stopped", run_id=run.run_id, tick=exc.tick)
+        except (IterationAborted, SafetyViolation, KstError, OSError, StoreError) as exc:
+            await self._enter_fault(str(exc))
+            return
+        finally:
+            self.progress = None
+        self.state = "idle"
+        self._notify_status()
+        log.info("run.finished", run_id=run.run_id, completed=run.completed_iterations()[-1:])
+
+    async def _iteration(
+        self, run: Run, robot: Any, law: Any, state: LawState, traj: JointTrajectory
+    ) -> LawState:
+        k = state.k
+        ticks = traj.q.shape[0]
+        self.progress = _Progress(k=k, tick=0, ticks=ticks, started=time.monotonic())
+        log.info("iteration.started", run_id=run.run_id, k=k)
+
+        def on_tick(t: int, target: NDArray[np.float64], measured: NDArray[np.float64]) -> None:
+            assert self.progress is not None
+            self.progress.tick = t + 1
+            self.telemetry.tick(k, t, traj.q[t], measured, t * self.config.control.period)
+            self._watchdog()
+
+        data = await self.engine.run_iteration(
+            robot, np.asarray(state.u), traj.q, stop=self._stop, on_tick=on_tick
+        )
+        metrics = iteration_metrics(data.y, traj.q, rate_floor=self.config.safety.rate_floor_rad)
+        applied = state.with_input(data.u_sent)
+        next_state = law.update(applied, data.y)
+        guard = {
+            "samples_saturated": data.guard.samples_saturated,
+            "per_joint_saturated": np.asarray(data.guard.per_joint_saturated).tolist(),
+            "first": data.guard.first,
+        }
+        run.write_iteration(
+            IterationRecord(
+                k=k,
+                u=data.u_sent,
+                y=data.y,
+                y_d=traj.q,
+                law_state=next_state.to_dict(),
+                metrics=metrics,
+                timing=data.timing,
+                guard=guard,
+            )
+        )
+        self.last_metrics = metrics
+        self.last_guard = guard
+        self.last_timing = data.timing
+        self.telemetry.iteration(k, metrics.to_dict())
+        if data.guard.samples_saturated:
+            log.warning("safety.saturated", k=k, **guard)
+        log.info(
+            "iteration.finished",
+            run_id=run.run_id,
+            k=k,
+            max_abs_error_rad=np.round(metrics.max_abs_error_rad, 5).tolist(),
+            max_error_rate=np.round(metrics.max_error_rate, 5).tolist(),
+            lateness_p99_ms=round(data.timing["lateness_p99"] * 1e3, 3),
+            overruns=int(data.timing["overruns"]),
+        )
+        self._notify_status()
+        return next_state
+
+    # --- helpers ---------------------------------------------------------------
+
+    async def _connect(self) -> Any:
+        if self._robot is None:
+            self._robot = await kstpy.connect(
+                self.config.robot.host,
+                port=self.config.robot.port,
+                timeout=self.config.robot.reply_timeout,
+                motion_timeout=self.config.robot.motion_timeout,
+                servo_settle=self.config.robot.servo_settle,
+            )
+        return self._robot
+
+    async def _disconnect(self) -> None:
+        robot, self._robot = self._robot, None
+        if robot is not None:
+            with contextlib.suppress(Exception):
+                await robot.close()
+
+    async def _enter_fault(self, reason: str) -> None:
+        """Disarm: record the reason, drop the connection (the server holds the arm)."""
+        self.fault = reason
+        self.state = "fault"
+        self.progress = None
+        log.error("safety.abort", reason=reason)
+        self.telemetry.event("safety.abort", reason=reason)
+        await self._disconnect()
+        self._notify_status()
+
+    def _converged(self) -> bool:
+        s = self.config.session
+        if self.last_metrics is None or (
+            s.converge_max_error_rate is None and s.converge_max_abs_error_rad is None
+        ):
+            return False
+        return converged(
+            self.last_metrics,
+            max_error_rate=s.converge_max_error_rate,
+            max_abs_error_rad=s.converge_max_abs_error_rad,
+        )
+
+    def _trajectory(self, name: str) -> JointTrajectory:
+        return load_trajectory(name, self.config.trajectories_dir)
+
+    def _home_posture(self) -> NDArray[np.float64]:
+        home = self.config.robot.home
+        if isinstance(home, list):
+            return np.asarray(home, dtype=np.float64)
+        if home == "trajectory-start":
+            manifest = self.run.manifest if self.run is not None else {}
+            name = manifest.get("trajectory") or self.config.session.trajectory
+            return np.asarray(self._trajectory(name).q[0], dtype=np.float64)
+        if home not in self.model.homes:
+            raise ValueError(f"robot.home: unknown posture {home!r}")
+        return np.asarray(self.model.homes[home], dtype=np.float64)
+
+    def _planned(self) -> int:
+        if self.run is None:
+            return 0
+        return int(self.run.manifest.get("iterations_planned", 0))
+
+    def _eta(self, remaining_ticks: int) -> float:
+        assert self.progress is not None
+        elapsed = time.monotonic() - self.progress.started
+        done = max(self.progress.tick, 1)
+        per_tick = (
+            elapsed / done if self.config.control.pace == "asap" else self.config.control.period
+        )
+        return round(remaining_ticks * per_tick, 1)
+
+    def _watchdog(self) -> None:
+        now = time.monotonic()
+        interval = self.notifier.watchdog_interval()
+        if interval is not None and now - self._last_watchdog >= interval / 2:
+            self._last_watchdog = now
+            self.notifier.watchdog()
+
+    def _notify_status(self) -> None:
+        text = f"{self.state}"
+        if self.run is not None:
+            done = self.run.completed_iterations()
+            text += (
+                f", run {self.run.run_id}, iteration {done[-1] if done else 0}/{self._planned()}"
+            )
+        if self.last_metrics is not None:
+            text += f", max |e| {float(np.max(self.last_metrics.max_abs_error_rad)):.4f} rad"
+        if self.fault:
+            text += f", fault: {self.fault}"
+        self.notifier.status(text)
+
+    async def idle_watchdog(self) -> None:
+        """Ping the systemd watchdog from the event loop while nothing else does."""
+        interval = self.notifier.watchdog_interval()
+        if interval is None:
+            return
+        while True:
+            self._watchdog()
+            await asyncio.sleep(interval / 4)
+
+
+class CommandError(ValueError):
+    """A control request that is refused; the reply carries the message."""
+
+
+# --- control socket ----------------------------------------------------------
+
+
+def handle_request(daemon: Daemon, line: bytes) -> dict[str, Any]:
+    """Answer one JSON-lines request; never raises, never changes state on bad input."""
+    try:
+        request = json.loads(line)
+    except (ValueError, UnicodeDecodeError):
+        return {"ok": False, "error": "not a JSON object"}
+    if not isinstance(request, dict) or not isinstance(request.get("cmd"), str):
+        return {"ok": False, "error": 'expected an object with a "cmd" string'}
+    cmd = request["cmd"]
+    try:
+        if cmd == "status":
+            return {"ok": True, "status": daemon.status()}
+        if cmd == "home":
+            return {"ok": True, **daemon.home()}
+        if cmd == "stop":
+            return {"ok": True, **daemon.stop()}
+        if cmd == "run":
+            return {"ok": True, **daemon.start_run(**_run_arguments(request))}
+    except CommandError as exc:
+        return {"ok": False, "error": str(exc)}
+    except (StoreError, OSError) as exc:
+        return {"ok": False, "error": f"store: {exc}"}
+    return {"ok": False, "error": f"unknown command {cmd[:40]!r}"}
+
+
+def _run_arguments(request: Mapping[str, Any]) -> dict[str, Any]:
+    allowed = {"cmd", "iterations", "trajectory", "law", "new"}
+    extra = sorted(set(request) - allowed)
+    if extra:
+        raise CommandError(f"run: unknown field {extra[0]!r}")
+    iterations = request.get("iterations", 1)
+    if not isinstance(iterations, int) or isinstance(iterations, bool):
+        raise CommandError("iterations: must be an integer")
+    for key in ("trajectory", "law"):
+        if request.get(key) is not None and not isinstance(request[key], str):
+            raise CommandError(f"{key}: must be a string")
+    new = request.get("new", False)
+    if not isinstance(new, bool):
+        raise CommandError("new: must be true or false")
+    return {
+        "iterations": iterations,
+        "trajectory": request.get("trajectory"),
+        "law": request.get("law"),
+        "new": new,
+    }
+
+
+async def serve_control(daemon: Daemon, path: Path, mode: int) -> asyncio.AbstractServer:
+    """Listen on the Unix control socket with permissions ``mode`` (at most 0660)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
+
+    async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            while True:
+                try:
+                    line = await reader.readuntil(b"\n")
+                except asyncio.IncompleteReadError:
+                    break
+                except asyncio.LimitOverrunError:
+                    writer.write(b'{"ok": false, "error": "request too long"}\n')
+                    break
+                if not line.strip():
+                    continue
+                reply = handle_request(daemon, line)
+                writer.write(json.dumps(reply).encode() + b"\n")
+                await writer.drain()
+        except (ConnectionError, OSError):
+            pass
+        finally:
+            writer.close()
+            with contextlib.suppress(Exception):
+                await writer.wait_closed()
+
+    old_umask = os.umask(0o177)
+    try:
+        server = await asyncio.start_unix_server(client, path=str(path), limit=MAX_REQUEST_BYTES)
+    finally:
+        os.umask(old_umask)
+    os.chmod(path, mode)
+    return server
+
+
+# --- entry point -------------------------------------------------------------
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="kst-controller", description="The iterative learning control daemon."
+    )
+    parser.add_argument("--config", type=Path, required=True, help="YAML configuration file")
+    parser.add_argument("--socket", type=Path, help="control socket (overrides service.socket)")
+    parser.add_argument("--state-dir", type=Path, help="run store (overrides service.state_dir)")
+    parser.add_argument("--robot", metavar="HOST:PORT", help="KST server (overrides robot.*)")
+    return parser.parse_args(argv)
+
+
+def overrides_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The command-line options as dotted config keys."""
+    overrides: dict[str, Any] = {}
+    if args.socket is not None:
+        overrides["service.socket"] = str(args.socket.resolve())
+    if args.state_dir is not None:
+        overrides["service.state_dir"] = str(args.state_dir.resolve())
+    if args.robot is not None:
+        host, sep, port = args.robot.rpartition(":")
+        if not sep or not host or not port.isdigit():
+            raise ConfigError(f"--robot: expected HOST:PORT, got {args.robot!r}")
+        overrides["robot.host"] = host.strip("[]")
+        overrides["robot.port"] = int(port)
+    return overrides
+
+
+async def run_daemon(config: Config) -> None:
+    """Run until SIGTERM or SIGINT, then stop safely."""
+    daemon = Daemon(config)
+    daemon.recover()
+    daemon.telemetry.start()
+    server = await serve_control(daemon, config.service.socket, config.service.socket_mode)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    watchdog = asyncio.create_task(daemon.idle_watchdog())
+    daemon.notifier.ready()
+    daemon._notify_status()
+    log.info("service.ready", socket=str(config.service.socket), robot=daemon.status()["robot"])
+    try:
+        await stop.wait()
+    finally:
+        log.info("service.stopping")
+        server.close()
+        watchdog.cancel()
+        await daemon.shutdown()
+        with contextlib.suppress(FileNotFoundError):
+            config.service.socket.unlink()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``kst-controller``: exit 0 after a clean stop, 2 for a bad configuration."""
+    args = parse_args(argv)
+    try:
+        config = load_config(args.config, overrides_from_args(args))
+        validate_laws(config)
+    except ConfigError as exc:
+        print(f"kst-controller: {exc}", file=sys.stderr)
+        return 2
+    configure_logging(config.logging.level, json=config.logging.json_lines)
+    report_theorems(config)
+    asyncio.run(run_daemon(config))
+    return 0
+
+
+def validate_laws(config: Config) -> None:
+    """Build every configured law once, so bad parameters fail at start-up."""
+    for name in ("uchailc", "mfailc"):
+        try:
+            law_from_config(name, config.laws.get(name, {}), n_joints=7)
+        except ValueError as exc:
+            raise ConfigError(f"laws.{name}: {exc}") from exc
+
+
+def report_theorems(config: Config) -> None:
+    """Log which conditions of the paper's Theorems 1 and 2 the configured laws meet."""
+    from controller.laws import check_theorems
+
+    params = config.laws.get("uchailc", {})
+    for condition in check_theorems(params).conditions:
+        level = log.info if condition.holds else log.warning
+        level("config.theorem", name=condition.name, holds=condition.holds, detail=condition.detail)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
