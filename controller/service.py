@@ -513,9 +513,7 @@ def _run_arguments(request: Mapping[str, Any]) -> dict[str, Any]:
 
 async def serve_control(daemon: Daemon, path: Path, mode: int) -> asyncio.AbstractServer:
     """Listen on the Unix control socket with permissions ``mode`` (at most 0660)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(FileNotFoundError):
-        path.unlink()
+    _prepare_socket_path(path)
 
     async def client(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
@@ -546,6 +544,13 @@ async def serve_control(daemon: Daemon, path: Path, mode: int) -> asyncio.Abstra
         os.umask(old_umask)
     os.chmod(path, mode)
     return server
+
+
+def _prepare_socket_path(path: Path) -> None:
+    """Create the socket's folder and remove a stale socket left by a killed daemon."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(FileNotFoundError):
+        path.unlink()
 
 
 # --- entry point -------------------------------------------------------------
