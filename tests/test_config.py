@@ -1,0 +1,86 @@
+"""The daemon's configuration is validated on load with messages that name the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from controller.config import ConfigError, load_config
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM = ROOT / "configs" / "sim.yaml"
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "config.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_sim_config_loads_with_the_papers_robot_parameters() -> None:
+    config = load_config(SIM)
+    assert config.control.pace == "asap"
+    assert config.control.period == pytest.approx(1 / 30)
+    assert config.laws["uchailc"]["beta4"] == 0.9
+    assert config.laws["uchailc"]["alpha"] == [0.5, 0.3, 0.2]
+
+
+def test_relative_paths_resolve_against_the_config_folder(tmp_path: Path) -> None:
+    config = load_config(write(tmp_path, "service:\n  state_dir: state\n  socket: s/c.sock\n"))
+    assert config.service.state_dir == tmp_path / "state"
+    assert config.service.socket == tmp_path / "s" / "c.sock"
+
+
+def test_unknown_key_is_named(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"safety\.velocity_fration: Extra inputs"):
+        load_config(write(tmp_path, "safety:\n  velocity_fration: 0.5\n"))
+
+
+def test_out_of_range_value_is_named_with_the_value(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match=r"safety\.velocity_fraction: .*less than or equal to 1 .*1\.5"):
+        load_config(write(tmp_path, "safety:\n  velocity_fraction: 1.5\n"))
+
+
+def test_every_problem_is_reported_one_per_line(tmp_path: Path) -> None:
+    text = "robot:\n  port: 0\ncontrol:\n  pace: fast\n"
+    with pytest.raises(ConfigError) as info:
+        load_config(write(tmp_path, text))
+    lines = str(info.value).splitlines()
+    assert len(lines) == 2
+    assert any("robot.port" in line for line in lines)
+    assert any("control.pace" in line for line in lines)
+
+
+def test_asap_pacing_is_refused_against_a_robot_off_loopback(tmp_path: Path) -> None:
+    text = "robot:\n  host: 172.31.1.147\ncontrol:\n  pace: asap\n"
+    with pytest.raises(ConfigError, match="asap.*loopback"):
+        load_config(write(tmp_path, text))
+
+
+def test_socket_permissions_for_others_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="service.socket_mode"):
+        load_config(write(tmp_path, "service:\n  socket_mode: 0o666\n"))
+
+
+def test_broken_yaml_and_missing_file_are_clear(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(write(tmp_path, "robot: [unclosed\n"))
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.yaml")
+    with pytest.raises(ConfigError, match="top level must be a mapping"):
+        load_config(write(tmp_path, "- a\n- b\n"))
+
+
+def test_overrides_replace_file_values(tmp_path: Path) -> None:
+    path = write(tmp_path, "robot:\n  port: 30001\n")
+    config = load_config(path, {"robot.port": 30002, "service.socket": "/tmp/x.sock"})
+    assert config.robot.port == 30002
+    assert config.service.socket == Path("/tmp/x.sock")
+
+
+def test_home_posture_must_be_seven_finite_angles(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="robot.home"):
+        load_config(write(tmp_path, "robot:\n  home: [0, 0, 0]\n"))
+    with pytest.raises(ConfigError, match="robot.home"):
+        load_config(write(tmp_path, "robot:\n  home: [0, 0, 0, .nan, 0, 0, 0]\n"))
