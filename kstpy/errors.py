@@ -19,8 +19,10 @@ class KstProtocolError(KstError, ValueError):
 class KstTimeoutError(KstError, TimeoutError):
     """The robot did not answer within the call's timeout.
 
-    The connection is closed afterwards: a late reply would put every later
-    exchange out of step.
+    If the request was already on the wire the connection is closed
+    afterwards: a late reply would put every later exchange out of step. A
+    call that timed out while waiting for another call to finish sent nothing
+    and leaves the connection usable.
     """
 
 
@@ -32,6 +34,10 @@ class KstRefusedError(KstError, RuntimeError):
     """
 
 
+class KstConnectError(KstError, ConnectionError):
+    """The TCP connect to the server failed (refused, unreachable, reset)."""
+
+
 class KstConnectionLostError(KstError, ConnectionError):
     """The TCP connection closed or failed; every pending call gets this error."""
 
@@ -39,7 +45,9 @@ class KstConnectionLostError(KstError, ConnectionError):
 class KstStateError(KstError, RuntimeError):
     """The command is not valid in the client's current state.
 
-    Examples: a second request while one is in flight, a main-thread getter
-    during a servo session (the real server would silently drop it), or any call
-    on a connection that has already failed.
+    Examples: a main-thread getter during a servo session (the real server
+    would silently drop it), a second servo session, a servo call after its
+    session ended, or any call
+    on a connection that has already failed or closed (the error that failed it
+    is the ``__cause__``).
     """

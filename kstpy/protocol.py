@@ -401,6 +401,38 @@ def build(wire: str, values: Iterable[float] = ()) -> bytes:
     return f"{wire}{body}\n".encode("ascii")
 
 
+PRECISE_HAND_GUIDING_VARIANTS = (1, 2)
+"""``preciseHandGuiding1`` is for the iiwa 7 R800, ``preciseHandGuiding2`` for the 14 R820."""
+
+
+def build_precise_hand_guiding(
+    variant: int, tool_weight: float, tool_com: Sequence[float]
+) -> bytes:
+    """Build ``preciseHandGuiding<variant>_<-weight>_<x>_<y>_<z>_`` as the MATLAB client does.
+
+    Parameters
+    ----------
+    variant : int
+        1 (iiwa 7 R800) or 2 (iiwa 14 R820).
+    tool_weight : float, N
+        Weight of the tool on the flange; sent negated (a force along base -z).
+    tool_com : sequence of 3 float, m
+        Tool centre of mass in the flange frame.
+
+    Raises
+    ------
+    KstProtocolError
+        For an unknown variant, a wrong COM length or a non-finite value.
+    """
+    if variant not in PRECISE_HAND_GUIDING_VARIANTS:
+        raise KstProtocolError(f"precise hand guiding variant must be 1 or 2, got {variant}")
+    com = [float(v) for v in tool_com]
+    if len(com) != 3:
+        raise KstProtocolError(f"tool COM takes 3 numbers, got {len(com)}")
+    body = "".join(f"{format_request_number(v)}_" for v in (-float(tool_weight), *com))
+    return f"preciseHandGuiding{variant}_{body}\n".encode("ascii")
+
+
 @dataclass(frozen=True)
 class Request:
     """A request line as the server understands it.
@@ -474,6 +506,20 @@ def parse_values(line: str, count: int) -> tuple[float, ...]:
     if len(tokens) != count:
         raise KstProtocolError(f"expected {count} numbers, got {len(tokens)}: {line[:80]!r}")
     return tuple(parse_number(t) for t in tokens)
+
+
+def parse_pin(line: str) -> bool:
+    """Parse a ``getPin…`` reply (``1`` or ``0``; the second LF is a blank line the framing skips).
+
+    Raises
+    ------
+    KstProtocolError
+        If the line is not the number 0 or 1.
+    """
+    value = parse_number(line)
+    if value not in (0.0, 1.0):
+        raise KstProtocolError(f"expected a pin state 0 or 1, got {line[:80]!r}")
+    return value == 1.0
 
 
 def parse_word(line: str, allowed: Sequence[str]) -> str:

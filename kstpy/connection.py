@@ -1,0 +1,560 @@
+"""The asyncio line connection to a KST server: framing, one request in flight, timeouts.
+
+A KST server keeps the last received line in a one-slot mailbox, so a client
+must send one request, read its reply line(s) and only then send the next
+(reference section 1.5). :class:`Connection` enforces that with an explicit
+state machine, in the manner of asyncpg's protocol:
+
+``IDLE``
+    Open, nothing in flight; a call may start at once.
+``BUSY``
+    One call owns the connection (its request is written and its reply lines
+    are awaited). Other calls wait in FIFO order, each within its own timeout.
+``FAILED``
+    A timeout, a malformed or unexpected line, a lost socket or a cancelled
+    request left the two sides out of step. The transport is closed (after a
+    best-effort ``end``, so that the server stops any servo mode instead of
+    holding the last target, reference 1.7); every waiter got a typed error at
+    once and every later call raises :class:`~kstpy.errors.KstStateError`.
+``CLOSED``
+    :meth:`Connection.close` sent ``end`` and closed the socket.
+
+Every call carries a timeout. A timeout while still waiting for the slot only
+fails that call (nothing was sent); a timeout once the request is on the wire
+fails the connection, because a late reply would otherwise be read as the
+answer to the next request. A line that arrives when no reply is expected is a
+protocol error for the same reason. Blank lines (the ``getPin…`` double LF) are
+skipped by the framing and never count as replies.
+
+The glue is a plain :class:`asyncio.Protocol` (no streams), the socket has
+``TCP_NODELAY`` set, and the class works on any event loop, including uvloop.
+"""
+
+# Per-call timeout parameters are the API contract (DESIGN.md section 3), as in asyncpg: the
+# deadline also bounds the wait for the connection and decides whether a timeout fails it.
+# ruff: noqa: ASYNC109
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import socket
+from collections import deque
+from collections.abc import Callable
+from enum import Enum
+
+from kstpy.errors import (
+    KstConnectError,
+    KstConnectionLostError,
+    KstError,
+    KstProtocolError,
+    KstStateError,
+    KstTimeoutError,
+)
+from kstpy.protocol import MAX_LINE_BYTES, LineSplitter
+
+__all__ = ["Connection", "ConnectionState", "Transaction", "open_connection"]
+
+END_LINE = b"end\n"
+"""The request that ends a KST session; the server closes the socket without a reply."""
+
+_CLOSE_WAIT = 1.0
+"""Longest wait, in s, for the socket to close after ``end``."""
+
+
+class ConnectionState(Enum):
+    """Where a :class:`Connection` is in its life."""
+
+    IDLE = "idle"
+    BUSY = "busy"
+    FAILED = "failed"
+    CLOSED = "closed"
+
+
+_IDLE = ConnectionState.IDLE
+_BUSY = ConnectionState.BUSY
+_FAILED = ConnectionState.FAILED
+_CLOSED = ConnectionState.CLOSED
+
+Precondition = Callable[[], None]
+"""Called when a call gets the slot, before anything is sent; raising aborts only that call."""
+
+
+class Connection(asyncio.Protocol):
+    """One TCP connection to a KST server, carrying one request at a time.
+
+    Create it with :func:`open_connection`. The public methods are coroutines
+    that own the connection for the duration of one exchange.
+
+    Parameters
+    ----------
+    loop : asyncio.AbstractEventLoop
+        The loop the transport runs on.
+    max_line : int
+        Longest reply line accepted, in bytes; a longer one fails the connection.
+    """
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, max_line: int = MAX_LINE_BYTES) -> None:
+        self._loop = loop
+        self._splitter = LineSplitter(max_line)
+        self._transport: asyncio.Transport | None = None
+        self._state = _IDLE
+        self._failure: BaseException | None = None
+        self._slot_waiters: deque[asyncio.Future[None]] = deque()
+        self._lines: deque[str] = deque()
+        self._expected = 0
+        self._line_waiter: asyncio.Future[str] | None = None
+        self._inflight = b""
+        self._write_paused = False
+        self._drain_waiter: asyncio.Future[None] | None = None
+        self._closed: asyncio.Future[None] = loop.create_future()
+
+    # --- state -----------------------------------------------------------------
+
+    @property
+    def state(self) -> ConnectionState:
+        """The current :class:`ConnectionState`."""
+        return self._state
+
+    @property
+    def failure(self) -> BaseException | None:
+        """The error that failed the connection, or ``None``."""
+        return self._failure
+
+    @property
+    def is_open(self) -> bool:
+        """Whether calls can still be made (``IDLE`` or ``BUSY``)."""
+        return self._state is _IDLE or self._state is _BUSY
+
+    # --- public calls ------------------------------------------------------------
+
+    async def request(
+        self, line: bytes, timeout: float, precondition: Precondition | None = None
+    ) -> str:
+        """Send one request line and return its one reply line.
+
+        Parameters
+        ----------
+        line : bytes
+            The request, LF-terminated (see :func:`kstpy.protocol.build`).
+        timeout : float, s
+            Deadline for the whole call, waiting for the slot included.
+        precondition : callable, optional
+            Checked once the call owns the slot, before sending.
+
+        Returns
+        -------
+        str
+            The reply line without its terminator.
+
+        Raises
+        ------
+        KstTimeoutError
+            No reply in time (the connection is then failed).
+        KstProtocolError
+            A malformed reply (the connection is then failed).
+        KstConnectionLostError
+            The connection failed while the call was waiting or in flight.
+        KstStateError
+            The connection had already failed or closed.
+        """
+        deadline = self._loop.time() + timeout
+        if self._state is _IDLE:
+            self._state = _BUSY
+        else:
+            await self._acquire(deadline)
+        try:
+            if precondition is not None:
+                precondition()
+            self._begin(line, 1)
+            return await self._read_line(deadline)
+        except asyncio.CancelledError:
+            self._cancelled_in_flight()
+            raise
+        finally:
+            self._release()
+
+    def transaction(self, timeout: float, precondition: Precondition | None = None) -> Transaction:
+        """Own the connection for several exchanges, as one atomic sequence.
+
+        A PTP motion writes its speed and target registers and then starts the
+        motion; no other call may slip in between, or it could change the
+        target. Use as ``async with connection.transaction(t) as tr:``.
+
+        Parameters
+        ----------
+        timeout : float, s
+            Deadline for getting the slot.
+        precondition : callable, optional
+            Checked once the slot is owned, before anything is sent.
+        """
+        return Transaction(self, timeout, precondition)
+
+    async def send(
+        self, line: bytes, timeout: float, precondition: Precondition | None = None
+    ) -> None:
+        """Send a request that has no reply (``jf_``, ``DcSeCar_``).
+
+        Returns once the line is handed to the transport, after waiting for
+        the transport's write buffer to drain if it is full.
+
+        Raises
+        ------
+        KstTimeoutError
+            The slot or the write buffer did not free up in time (a stuck write
+            buffer fails the connection).
+        KstConnectionLostError, KstStateError
+            As for :meth:`request`.
+        """
+        deadline = self._loop.time() + timeout
+        if self._state is _IDLE:
+            self._state = _BUSY
+        else:
+            await self._acquire(deadline)
+        try:
+            if precondition is not None:
+                precondition()
+            self._begin(line, 0)
+            if self._write_paused:
+                await self._drain(deadline)
+        except asyncio.CancelledError:
+            self._cancelled_in_flight()
+            raise
+        finally:
+            self._release()
+
+    def fail(self, error: KstError) -> None:
+        """Fail the connection because a reply's content shows the sides are out of step.
+
+        The caller raises ``error`` itself; waiters and later calls are failed
+        as after a timeout.
+        """
+        self._fail(error)
+
+    async def close(self) -> None:
+        """End the session: send ``end``, close the socket, fail any waiter.
+
+        Safe to call in any state and more than once. A call still in flight
+        gets :class:`KstConnectionLostError`.
+        """
+        if self._state is _IDLE or self._state is _BUSY:
+            self._shut_down(_CLOSED, KstConnectionLostError("the connection was closed"))
+        await self.wait_closed()
+
+    def abort(self) -> None:
+        """Close the socket at once, without ``end``; waiters get ``KstConnectionLostError``."""
+        if self._state is _IDLE or self._state is _BUSY:
+            self._shut_down(
+                _CLOSED, KstConnectionLostError("the connection was aborted"), end=False
+            )
+        if self._transport is not None:
+            self._transport.abort()
+
+    async def wait_closed(self) -> None:
+        """Wait (at most about a second) until the socket is closed."""
+        if self._transport is None or self._closed.done():
+            return
+        try:
+            await asyncio.wait_for(asyncio.shield(self._closed), _CLOSE_WAIT)
+        except TimeoutError:
+            self._transport.abort()
+
+    # --- slot ----------------------------------------------------------------------
+
+    async def _acquire(self, deadline: float) -> None:
+        # Invariant: no live waiter while IDLE (_release hands the slot straight over).
+        if self._state is _IDLE:
+            self._state = _BUSY
+            return
+        if not self.is_open:
+            raise self._state_error()
+        waiter: asyncio.Future[None] = self._loop.create_future()
+        self._slot_waiters.append(waiter)
+        timer = self._loop.call_at(deadline, self._expire_slot_waiter, waiter)
+        try:
+            await waiter
+        except asyncio.CancelledError:
+            if waiter.done() and not waiter.cancelled() and waiter.exception() is None:
+                self._release()
+            raise
+        finally:
+            timer.cancel()
+            if not waiter.done() or waiter.cancelled():
+                self._remove_waiter(waiter)
+
+    def _expire_slot_waiter(self, waiter: asyncio.Future[None]) -> None:
+        if not waiter.done():
+            waiter.set_exception(
+                KstTimeoutError("timed out waiting for another call to finish; nothing was sent")
+            )
+        self._remove_waiter(waiter)
+
+    def _remove_waiter(self, waiter: asyncio.Future[None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._slot_waiters.remove(waiter)
+
+    def _release(self) -> None:
+        if self._state is not _BUSY:
+            return
+        self._expected = 0
+        if self._lines:
+            self._fail(KstProtocolError(f"unread reply line from the server: {self._lines[0]!r}"))
+            return
+        while self._slot_waiters:
+            waiter = self._slot_waiters.popleft()
+            if not waiter.done():
+                waiter.set_result(None)
+                return
+        self._state = _IDLE
+
+    def _state_error(self) -> KstStateError:
+        error = KstStateError(f"the connection is {self._state.value}: {self._failure}")
+        error.__cause__ = self._failure
+        return error
+
+    # --- one exchange ------------------------------------------------------------------
+
+    def _begin(self, line: bytes, expected: int) -> None:
+        transport = self._transport
+        if transport is None or not self.is_open:
+            raise self._state_error()
+        self._inflight = line
+        self._expected = expected
+        transport.write(line)
+
+    async def _read_line(self, deadline: float) -> str:
+        if self._lines:
+            return self._lines.popleft()
+        if not self.is_open:
+            raise self._state_error()
+        if self._expected <= 0:
+            raise KstStateError("no further reply line is expected for this request")
+        waiter: asyncio.Future[str] = self._loop.create_future()
+        self._line_waiter = waiter
+        timer = self._loop.call_at(deadline, self._on_reply_timeout)
+        try:
+            return await waiter
+        finally:
+            timer.cancel()
+            self._line_waiter = None
+
+    async def _drain(self, deadline: float) -> None:
+        waiter: asyncio.Future[None] = self._loop.create_future()
+        self._drain_waiter = waiter
+        timer = self._loop.call_at(deadline, self._on_drain_timeout)
+        try:
+            await waiter
+        finally:
+            timer.cancel()
+            self._drain_waiter = None
+
+    def _on_reply_timeout(self) -> None:
+        name = self._inflight.split(b"_", 1)[0].strip().decode("ascii", "replace")
+        self._fail(KstTimeoutError(f"no reply to {name!r} in time; the connection is closed"))
+
+    def _on_drain_timeout(self) -> None:
+        self._fail(KstTimeoutError("the server stopped reading; the connection is closed"))
+
+    def _cancelled_in_flight(self) -> None:
+        if self._state is _BUSY:
+            self._fail(
+                KstConnectionLostError(
+                    "a call was cancelled with its request on the wire; the connection is"
+                    " closed so that its late reply cannot be taken for another's"
+                )
+            )
+
+    # --- failure ------------------------------------------------------------------------
+
+    def _fail(self, error: KstError) -> None:
+        if self.is_open:
+            self._shut_down(_FAILED, error)
+
+    def _shut_down(self, state: ConnectionState, error: KstError, *, end: bool = True) -> None:
+        self._state = state
+        self._failure = error
+        line_waiter = self._line_waiter
+        if line_waiter is not None and not line_waiter.done():
+            line_waiter.set_exception(error)
+        drain_waiter = self._drain_waiter
+        if drain_waiter is not None and not drain_waiter.done():
+            drain_waiter.set_exception(error)
+        while self._slot_waiters:
+            waiter = self._slot_waiters.popleft()
+            if not waiter.done():
+                lost = KstConnectionLostError(f"the connection is {state.value}: {error}")
+                lost.__cause__ = error
+                waiter.set_exception(lost)
+        self._lines.clear()
+        transport = self._transport
+        if transport is not None and not transport.is_closing():
+            if end:
+                transport.write(END_LINE)
+            transport.close()
+
+    # --- asyncio.Protocol ------------------------------------------------------------------
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        """Keep the transport and turn Nagle's algorithm off."""
+        assert isinstance(transport, asyncio.Transport)
+        self._transport = transport
+        sock = transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+    def data_received(self, data: bytes) -> None:
+        """Split the bytes into lines and hand each to the call that expects it."""
+        try:
+            raw_lines = self._splitter.feed(data)
+        except KstProtocolError as error:
+            self._fail(error)
+            return
+        for raw in raw_lines:
+            if self._expected <= 0 or not self.is_open:
+                self._fail(
+                    KstProtocolError(f"unexpected line from the server: {raw[:80]!r}"),
+                )
+                return
+            try:
+                line = raw.decode("ascii")
+            except UnicodeDecodeError:
+                self._fail(KstProtocolError(f"non-ASCII bytes from the server: {raw[:80]!r}"))
+                return
+            self._expected -= 1
+            waiter = self._line_waiter
+            if waiter is not None and not waiter.done():
+                self._line_waiter = None
+                waiter.set_result(line)
+            else:
+                self._lines.append(line)
+
+    def eof_received(self) -> bool:
+        """The server closed its side: let the transport close."""
+        return False
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        """Fail every waiter at once; the state moves to ``FAILED`` unless closed on purpose."""
+        lost = KstConnectionLostError(f"the server closed the connection ({exc or 'EOF'})")
+        lost.__cause__ = exc
+        self._fail(lost)
+        if not self._closed.done():
+            self._closed.set_result(None)
+
+    def pause_writing(self) -> None:
+        """The transport's write buffer is full."""
+        self._write_paused = True
+
+    def resume_writing(self) -> None:
+        """The transport's write buffer has drained."""
+        self._write_paused = False
+        waiter = self._drain_waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+
+class Transaction:
+    """Exclusive use of a :class:`Connection` across several exchanges.
+
+    Obtained from :meth:`Connection.transaction`; an async context manager.
+    """
+
+    def __init__(
+        self, connection: Connection, timeout: float, precondition: Precondition | None
+    ) -> None:
+        self._connection = connection
+        self._timeout = timeout
+        self._precondition = precondition
+        self._owned = False
+
+    async def __aenter__(self) -> Transaction:
+        connection = self._connection
+        await connection._acquire(connection._loop.time() + self._timeout)
+        self._owned = True
+        try:
+            if self._precondition is not None:
+                self._precondition()
+        except BaseException:
+            self._owned = False
+            connection._release()
+            raise
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        if self._owned:
+            self._owned = False
+            self._connection._release()
+
+    async def request(self, line: bytes, timeout: float, *, lines: int = 1) -> str:
+        """Send a request and return its first reply line.
+
+        Parameters
+        ----------
+        line : bytes
+            The request, LF-terminated.
+        timeout : float, s
+            Deadline for the first reply line.
+        lines : int
+            How many reply lines the request may produce; read the others with
+            :meth:`read_line`. Lines still unread when the transaction ends
+            fail the connection.
+
+        Raises
+        ------
+        KstTimeoutError, KstProtocolError, KstConnectionLostError, KstStateError
+            As for :meth:`Connection.request`.
+        """
+        if not self._owned:
+            raise KstStateError("use the transaction inside 'async with'")
+        connection = self._connection
+        deadline = connection._loop.time() + timeout
+        connection._begin(line, lines)
+        return await self._read(deadline)
+
+    async def read_line(self, timeout: float) -> str:
+        """Read the next reply line of the last request, within ``timeout`` s."""
+        if not self._owned:
+            raise KstStateError("use the transaction inside 'async with'")
+        return await self._read(self._connection._loop.time() + timeout)
+
+    async def _read(self, deadline: float) -> str:
+        try:
+            return await self._connection._read_line(deadline)
+        except asyncio.CancelledError:
+            self._connection._cancelled_in_flight()
+            raise
+
+
+async def open_connection(
+    host: str, port: int, *, timeout: float, max_line: int = MAX_LINE_BYTES
+) -> Connection:
+    """Connect to a KST server and return the :class:`Connection`.
+
+    Parameters
+    ----------
+    host : str
+        The robot controller's address (the KST tutorials use ``172.31.1.147``).
+    port : int
+        The server's TCP port (30001 on every KST version).
+    timeout : float, s
+        Deadline for the TCP connect.
+    max_line : int
+        Longest reply line accepted, in bytes.
+
+    Raises
+    ------
+    KstTimeoutError
+        The connect did not complete in time.
+    KstConnectError
+        The connect failed (refused, unreachable, ...).
+    """
+    loop = asyncio.get_running_loop()
+    try:
+        async with asyncio.timeout(timeout):
+            _, connection = await loop.create_connection(
+                lambda: Connection(loop, max_line), host, port
+            )
+    except TimeoutError as exc:
+        raise KstTimeoutError(f"connecting to {host}:{port} timed out after {timeout} s") from exc
+    except OSError as exc:
+        raise KstConnectError(f"cannot connect to {host}:{port}: {exc}") from exc
+    return connection
