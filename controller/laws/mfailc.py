@@ -1,0 +1,123 @@
+"""MFAILC: Hou's compact-form dynamic-linearisation model-free adaptive ILC, the paper's baseline.
+
+The plant is read as Δy_k(t+1) = φ_k(t) Δu_k(t) between iterations (no uncertainty term). With
+lead = 1 + s (see :mod:`controller.laws.state` for the time alignment), one update is
+
+* φ̂_{k+1} = φ̂_k + η Δu_k (Δy_k - φ̂_k Δu_k) / (μ + Δu_k²), with Δu_k(t) = u_k(t) - u_{k-1}(t) and
+  Δy_k = y_k - y_{k-1} read ``lead`` samples ahead, both zero at k = 1;
+* reset φ̂_{k+1} = φ̂_1 where |φ̂_{k+1}| <= ε, |Δu_k| <= ε or (option ``sign_reset``) the sign of
+  φ̂_{k+1} differs from φ̂_1's;
+* u_{k+1} = u_k + ρ φ̂_{k+1} e_k / (λ + φ̂_{k+1}²), e_k = y_d - y_k read ``lead`` samples ahead;
+
+element-wise over samples and joints, optionally with the zero-phase filter on u_{k+1} - u_k.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from controller.laws.alignment import advance
+from controller.laws.filters import ZeroPhaseLowpass
+from controller.laws.parameters import MfailcParams, per_joint
+from controller.laws.state import FloatArray, LawState, checked_signal, frozen_array, readonly
+
+
+class Mfailc:
+    """MFAILC on signals of shape (T, n_joints).
+
+    Parameters
+    ----------
+    params : the parameter set; gains may be per joint.
+    n_joints : number of columns n of every signal.
+    """
+
+    name = "mfailc"
+
+    def __init__(self, params: MfailcParams, n_joints: int) -> None:
+        self.params = params
+        self.n_joints = n_joints
+
+        def joint(field: str) -> FloatArray:
+            return per_joint(getattr(params, field), n_joints, field)
+
+        self._eta, self._mu = joint("eta"), joint("mu")
+        self._rho, self._lam = joint("rho"), joint("lam")
+        self._phi1, self._eps = joint("phi1"), joint("eps")
+        self._lead = 1 + params.shift
+        self._filter = (
+            None
+            if params.filter_cutoff is None
+            else ZeroPhaseLowpass(params.filter_cutoff, params.filter_order)
+        )
+        self._min_samples = self._lead + 1
+        if self._filter is not None:
+            self._min_samples = max(self._min_samples, self._filter.min_samples)
+
+    def initial_state(self, u1: ArrayLike, y_d: ArrayLike) -> LawState:
+        """The state holding u_1, with φ̂_1 = phi1.
+
+        Parameters
+        ----------
+        u1 : array_like, shape (T, n)
+        y_d : array_like, shape (T, n), ``y_d[t]`` is the desired output at sample t.
+        """
+        u = checked_signal("u1", u1, self.n_joints, self._min_samples)
+        desired = checked_signal("y_d", y_d, self.n_joints, self._min_samples)
+        if desired.shape != u.shape:
+            raise ValueError(f"y_d: expected shape {u.shape}, got {desired.shape}")
+        zeros = frozen_array(np.zeros(u.shape))
+        return LawState(
+            law=self.name,
+            k=1,
+            u=frozen_array(u),
+            y_d=frozen_array(desired),
+            past_inputs=frozen_array(np.empty((0, *u.shape))),
+            y_prev=None,
+            phi=frozen_array(np.broadcast_to(self._phi1, (1, *u.shape))),
+            psi=zeros,
+            dd=zeros,
+        )
+
+    def update(self, state: LawState, y: ArrayLike) -> LawState:
+        """The state holding u_{k+1}, from the outputs y_k of the iteration run with ``state.u``.
+
+        Parameters
+        ----------
+        state : the state holding u_k, made by this law.
+        y : array_like, shape (T, n), outputs measured in iteration k, ``y[t]`` at sample t.
+        """
+        if state.law != self.name:
+            raise ValueError(f"state: made by {state.law!r}, not {self.name!r}")
+        y_k = checked_signal("y", y, self.n_joints, self._min_samples)
+        if y_k.shape != state.u.shape:
+            raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
+        u, phi = state.u, state.phi[0]
+        e = advance(state.y_d - y_k, self._lead)
+        if state.y_prev is None:
+            du = np.zeros_like(u)
+            dy = np.zeros_like(u)
+        else:
+            du = u - state.past_inputs[0]
+            dy = advance(y_k - state.y_prev, self._lead)
+
+        phi_next = phi + self._eta * du * (dy - phi * du) / (self._mu + du * du)
+        reset = (np.abs(phi_next) <= self._eps) | (np.abs(du) <= self._eps)
+        if self.params.sign_reset:
+            reset |= np.sign(phi_next) != np.sign(self._phi1)
+        phi_next = np.where(reset, self._phi1, phi_next)
+
+        u_next = u + self._rho * phi_next * e / (self._lam + phi_next * phi_next)
+        if self._filter is not None:
+            u_next = u + self._filter(u_next - u)
+        return LawState(
+            law=self.name,
+            k=state.k + 1,
+            u=readonly(u_next),
+            y_d=state.y_d,
+            past_inputs=u[None],
+            y_prev=frozen_array(y_k),
+            phi=readonly(phi_next[None]),
+            psi=state.psi,
+            dd=state.dd,
+        )

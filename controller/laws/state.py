@@ -1,0 +1,191 @@
+"""The state a learning law carries from one iteration to the next, and the law protocol.
+
+Time alignment (the same for every law). An iteration runs T samples t = 0..T-1: the input u(t) is
+sent at sample t and the output y(t) is measured at sample t; ``y_d[t]`` is the desired output at
+sample t, so the tracking error is e(t) = y_d[t] - y[t]. With the shift s, the law pairs u(t) with
+the output s + 1 samples later, y(t+1+s): u_{k+1}(t) learns from e_k(t+1+s) and the estimator
+pairs Δu_k(t) with Δy_k(t+1+s). Where t+1+s >= T the last sample is held (see
+:mod:`controller.laws.alignment`). With s = 0 this is the paper's e_k(t+1) = y_d(t+1) - y_k(t+1).
+
+States are immutable: a law never writes into the arrays of a state it is given, and the arrays of
+a state it returns are read-only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def frozen_array(values: ArrayLike) -> FloatArray:
+    """A read-only float64 copy of ``values``."""
+    return readonly(np.array(values, dtype=np.float64))
+
+
+def readonly(array: FloatArray) -> FloatArray:
+    """Mark an array that nobody else holds as read-only, and return it."""
+    array.setflags(write=False)
+    return array
+
+
+@dataclass(frozen=True, eq=False)
+class LawState:
+    """What a law knows after iteration k-1, holding the input u_k of iteration k.
+
+    Attributes
+    ----------
+    law : name of the law that made the state ("uchailc" or "mfailc").
+    k : iteration index of the input held in ``u`` (1 for the first iteration).
+    u : ndarray, shape (T, n), the input u_k to apply in iteration k (units of the plant's input,
+        rad for joint commands).
+    y_d : ndarray, shape (T, n), desired outputs, ``y_d[t]`` at sample t.
+    past_inputs : ndarray, shape (p, T, n), u_{k-1}, u_{k-2}, ... most recent first; p = 0 at
+        k = 1.
+    y_prev : ndarray, shape (T, n), the outputs y_{k-1} measured in iteration k-1, or None at k = 1.
+    phi : ndarray, shape (r, T, n), the PPD estimates φ̂_k, φ̂_{k-1}, ... most recent first.
+    psi : ndarray, shape (T, n), the PPD estimate ψ̂_k of the uncertainty (zero in MFAILC).
+    dd : ndarray, shape (T, n), the uncertainty estimate Δd̂_k (zero in MFAILC).
+    """
+
+    law: str
+    k: int
+    u: FloatArray
+    y_d: FloatArray
+    past_inputs: FloatArray
+    y_prev: FloatArray | None
+    phi: FloatArray
+    psi: FloatArray
+    dd: FloatArray
+
+    def with_input(self, u_applied: ArrayLike) -> LawState:
+        """The same state holding the input that was actually applied in iteration k.
+
+        Use it when the engine changed ``u`` before sending it (for example, saturated it at a
+        safety limit): the next update then learns from the input the plant really received.
+
+        Parameters
+        ----------
+        u_applied : array_like, shape (T, n)
+        """
+        u = frozen_array(u_applied)
+        if u.shape != self.u.shape:
+            raise ValueError(f"u_applied: expected shape {self.u.shape}, got {u.shape}")
+        return replace(self, u=u)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The state as a flat dict of numpy arrays, one str (``law``) and one int (``k``).
+
+        Suitable for ``numpy.savez(file, **state.to_dict())``; ``y_prev`` is left out at k = 1.
+        """
+        out: dict[str, Any] = {
+            "law": self.law,
+            "k": self.k,
+            "u": self.u,
+            "y_d": self.y_d,
+            "past_inputs": self.past_inputs,
+            "phi": self.phi,
+            "psi": self.psi,
+            "dd": self.dd,
+        }
+        if self.y_prev is not None:
+            out["y_prev"] = self.y_prev
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> LawState:
+        """Rebuild a state from :meth:`to_dict` output or from a loaded ``.npz`` file.
+
+        Raises
+        ------
+        ValueError
+            If a key is missing or an array's shape does not match ``u``.
+        """
+        required = ("law", "k", "u", "y_d", "past_inputs", "phi", "psi", "dd")
+        missing = [key for key in required if key not in data]
+        if missing:
+            raise ValueError(f"law state: missing {', '.join(missing)}")
+        u = frozen_array(data["u"])
+        y_prev = frozen_array(data["y_prev"]) if "y_prev" in data else None
+        state = cls(
+            law=str(np.asarray(data["law"])),
+            k=int(np.asarray(data["k"])),
+            u=u,
+            y_d=frozen_array(data["y_d"]),
+            past_inputs=frozen_array(data["past_inputs"]),
+            y_prev=y_prev,
+            phi=frozen_array(data["phi"]),
+            psi=frozen_array(data["psi"]),
+            dd=frozen_array(data["dd"]),
+        )
+        _check_shapes(state)
+        return state
+
+
+def _check_shapes(state: LawState) -> None:
+    shape = state.u.shape
+    if len(shape) != 2:
+        raise ValueError(f"u: expected shape (T, n), got {shape}")
+    for name in ("y_d", "psi", "dd", "y_prev"):
+        value = getattr(state, name)
+        if value is not None and value.shape != shape:
+            raise ValueError(f"{name}: expected shape {shape}, got {value.shape}")
+    for name in ("past_inputs", "phi"):
+        value = getattr(state, name)
+        if value.ndim != 3 or value.shape[1:] != shape:
+            raise ValueError(
+                f"{name}: expected shape (p, {shape[0]}, {shape[1]}), got {value.shape}"
+            )
+    if state.k < 1 or state.phi.shape[0] < 1:
+        raise ValueError(f"k: expected k >= 1 and at least one phi, got k = {state.k}")
+    if (state.k == 1) != (state.y_prev is None):
+        raise ValueError("y_prev: present exactly when k > 1")
+
+
+def checked_signal(name: str, values: ArrayLike, n_joints: int, min_samples: int) -> FloatArray:
+    """``values`` as a float64 array of shape (T, n_joints) with T >= min_samples, all finite.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, if the shape is wrong or a value is not finite.
+    """
+    out = np.asarray(values, dtype=np.float64)
+    if out.ndim != 2 or out.shape[1] != n_joints or out.shape[0] < min_samples:
+        raise ValueError(
+            f"{name}: expected shape (T, {n_joints}) with T >= {min_samples}, got {out.shape}"
+        )
+    if not np.isfinite(out).all():
+        raise ValueError(f"{name}: contains non-finite values")
+    return out
+
+
+class LearningLaw(Protocol):
+    """An iterative learning law: from the outputs of one iteration to the input of the next."""
+
+    name: str
+
+    def initial_state(self, u1: ArrayLike, y_d: ArrayLike) -> LawState:
+        """The state before the first iteration, holding u_1.
+
+        Parameters
+        ----------
+        u1 : array_like, shape (T, n), input of the first iteration.
+        y_d : array_like, shape (T, n), desired outputs, ``y_d[t]`` at sample t.
+        """
+        ...
+
+    def update(self, state: LawState, y: ArrayLike) -> LawState:
+        """The state holding u_{k+1}, from the outputs y_k of the iteration run with ``state.u``.
+
+        Parameters
+        ----------
+        state : the state holding u_k.
+        y : array_like, shape (T, n), outputs measured in iteration k, ``y[t]`` at sample t.
+        """
+        ...

@@ -1,0 +1,196 @@
+"""UCHAILC: uncertainty-compensated high-order adaptive ILC, eqs. (10)-(29) of the paper.
+
+One update turns the state holding u_k and the outputs y_k of iteration k into the state holding
+u_{k+1}, element-wise over samples and joints, in the causal order of ilc-readings R12:
+(12) → (15)/(25) → (16) → resets (17)-(19) → (23)/(27). Written with the index of the new
+iteration, k+1, and with lead = 1 + s (see :mod:`controller.laws.state` for the time alignment):
+
+* Δu_k(t) = u_k(t) - u_{k-1}(t), Δy_k = y_k - y_{k-1} read ``lead`` samples ahead, both zero at
+  k = 1 (ilc-readings R1, R11); e_k = y_d - y_k read ``lead`` samples ahead (21).
+* ω_k = φ̂_k Δu_k ± ψ̂_k Δd̂_k (10), "+" by default (R3).
+* Δd̂ is a per-sample state over iterations (R2); the law never uses d̂ itself.
+* For k+1 > m the φ̂ estimate is the high-order one, (25) in the projection form of R4,
+  φ̂ = φ̄ + β2 Δu (Δy - φ̄Δu ± ψ̂Δd̂) / (δ2 + Δu²) with φ̄ = Σ α_i φ̂_{k+1-i}, which minimises (24)
+  and reduces to (15) at m = 1; the literal (25) is the option ``phi_high_order_form="printed"``.
+* Resets test the regressors just used, Δu_k and Δd̂_k (R6, R7); (19) clears Δd̂ (R8).
+* For k+1 > n the control law is (27), computed as the algebraically identical
+  u_{k+1} = u_k + δ4 (ū - u_k) / (δ4 + φ̂²) + β4 φ̂ (e - ψ̂Δd̂) / (δ4 + φ̂²), ū = Σ μ_j u_{k+1-j},
+  so that at n = 1 it is (23) to the last bit.
+
+With ``compensation=False`` and m = n = 1 the update is MFAILC's with η = β2, μ = δ2, ρ = β4,
+λ = δ4, bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from controller.laws.alignment import advance
+from controller.laws.filters import ZeroPhaseLowpass
+from controller.laws.parameters import UchailcParams, per_joint
+from controller.laws.state import FloatArray, LawState, checked_signal, frozen_array, readonly
+
+
+def weighted_sum(weights: FloatArray, newest: FloatArray, older: FloatArray) -> FloatArray:
+    """Σ_i w_i x_i over ``newest`` followed by the first len(weights)-1 arrays of ``older``.
+
+    Parameters
+    ----------
+    weights : ndarray, shape (m,)
+    newest : ndarray, shape (T, n)
+    older : ndarray, shape (p, T, n), p >= m - 1, most recent first.
+    """
+    total: FloatArray = weights[0] * newest
+    for weight, value in zip(weights[1:], older, strict=False):
+        total = total + weight * value
+    return total
+
+
+class Uchailc:
+    """UCHAILC on signals of shape (T, n_joints).
+
+    Parameters
+    ----------
+    params : the parameter set; gains may be per joint.
+    n_joints : number of columns n of every signal.
+    """
+
+    name = "uchailc"
+
+    def __init__(self, params: UchailcParams, n_joints: int) -> None:
+        self.params = params
+        self.n_joints = n_joints
+
+        def joint(field: str) -> FloatArray:
+            return per_joint(getattr(params, field), n_joints, field)
+
+        self._beta1, self._beta2 = joint("beta1"), joint("beta2")
+        self._beta3, self._beta4 = joint("beta3"), joint("beta4")
+        self._delta1, self._delta2 = joint("delta1"), joint("delta2")
+        self._delta3, self._delta4 = joint("delta3"), joint("delta4")
+        self._phi1, self._psi1 = joint("phi1"), joint("psi1")
+        self._eps1, self._eps2 = joint("eps1"), joint("eps2")
+        self._dd_limit = 2.0 * joint("d_bar")
+        self._alpha = np.asarray(params.alpha, dtype=np.float64)
+        self._mu = np.asarray(params.mu, dtype=np.float64)
+        self._omega_sign = 1.0 if params.omega_sign == "plus" else -1.0
+        self._lead = 1 + params.shift
+        self._filter = (
+            None
+            if params.filter_cutoff is None
+            else ZeroPhaseLowpass(params.filter_cutoff, params.filter_order)
+        )
+        self._min_samples = self._lead + 1
+        if self._filter is not None:
+            self._min_samples = max(self._min_samples, self._filter.min_samples)
+
+    @property
+    def phi_order(self) -> int:
+        """Order m of the high-order φ̂ estimate (24)."""
+        return len(self._alpha)
+
+    @property
+    def input_order(self) -> int:
+        """Order n of the high-order control law (26)."""
+        return len(self._mu)
+
+    def initial_state(self, u1: ArrayLike, y_d: ArrayLike) -> LawState:
+        """The state holding u_1, with φ̂_1 = phi1, ψ̂_1 = psi1 and Δd̂_1 = 0.
+
+        Parameters
+        ----------
+        u1 : array_like, shape (T, n)
+        y_d : array_like, shape (T, n), ``y_d[t]`` is the desired output at sample t.
+        """
+        u = checked_signal("u1", u1, self.n_joints, self._min_samples)
+        desired = checked_signal("y_d", y_d, self.n_joints, self._min_samples)
+        if desired.shape != u.shape:
+            raise ValueError(f"y_d: expected shape {u.shape}, got {desired.shape}")
+        return LawState(
+            law=self.name,
+            k=1,
+            u=frozen_array(u),
+            y_d=frozen_array(desired),
+            past_inputs=frozen_array(np.empty((0, *u.shape))),
+            y_prev=None,
+            phi=frozen_array(np.broadcast_to(self._phi1, (1, *u.shape))),
+            psi=frozen_array(np.broadcast_to(self._psi1, u.shape)),
+            dd=frozen_array(np.zeros(u.shape)),
+        )
+
+    def update(self, state: LawState, y: ArrayLike) -> LawState:
+        """The state holding u_{k+1}, from the outputs y_k of the iteration run with ``state.u``.
+
+        Parameters
+        ----------
+        state : the state holding u_k, made by this law.
+        y : array_like, shape (T, n), outputs measured in iteration k, ``y[t]`` at sample t.
+        """
+        if state.law != self.name:
+            raise ValueError(f"state: made by {state.law!r}, not {self.name!r}")
+        y_k = checked_signal("y", y, self.n_joints, self._min_samples)
+        if y_k.shape != state.u.shape:
+            raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
+        p = self.params
+        k_next = state.k + 1
+        u, phi, psi, dd = state.u, state.phi[0], state.psi, state.dd
+
+        e = advance(state.y_d - y_k, self._lead)  # eq. (21), read at t + 1 + s
+        if state.y_prev is None:
+            du = np.zeros_like(u)
+            dy = np.zeros_like(u)
+        else:
+            du = u - state.past_inputs[0]
+            dy = advance(y_k - state.y_prev, self._lead)
+        du2 = du * du
+        omega = phi * du + self._omega_sign * psi * dd  # eq. (10)
+        innovation = dy - omega
+
+        if k_next > self.phi_order:
+            phi_bar = weighted_sum(self._alpha, phi, state.phi[1:])
+            if p.phi_high_order_form == "projection":
+                omega_bar = phi_bar * du + self._omega_sign * psi * dd
+                phi_next = phi_bar + self._beta2 * du * (dy - omega_bar) / (self._delta2 + du2)
+            else:
+                phi_next = (self._beta2 * du * (dy - psi * dd) + self._delta2 * phi_bar) / (
+                    self._delta2 + du2
+                )  # eq. (25) as printed
+        else:
+            phi_next = phi + self._beta2 * du * innovation / (self._delta2 + du2)  # eq. (15)
+        reset_phi = (np.abs(phi_next) <= self._eps1) | (np.abs(du) <= self._eps1)
+        if p.sign_reset:
+            reset_phi |= np.sign(phi_next) != np.sign(self._phi1)
+        phi_next = np.where(reset_phi, self._phi1, phi_next)  # eq. (17)
+
+        if p.compensation:
+            dd_next = dd + self._beta1 * psi * innovation / (self._delta1 + psi * psi)  # eq. (12)
+            psi_next = psi + self._beta3 * dd * innovation / (self._delta3 + dd * dd)  # eq. (16)
+            reset_psi = (np.abs(psi_next) <= self._eps2) | (np.abs(dd) <= self._eps2)
+            psi_next = readonly(np.where(reset_psi, self._psi1, psi_next))  # eq. (18)
+            dd_next = readonly(np.where(np.abs(dd_next) > self._dd_limit, 0.0, dd_next))  # eq. (19)
+        else:
+            dd_next, psi_next = dd, psi
+
+        phi_sq = phi_next * phi_next
+        step = self._beta4 * phi_next * (e - psi_next * dd_next) / (self._delta4 + phi_sq)
+        if k_next > self.input_order:
+            u_bar = weighted_sum(self._mu, u, state.past_inputs)
+            u_next = u + self._delta4 * (u_bar - u) / (self._delta4 + phi_sq) + step  # eq. (27)
+        else:
+            u_next = u + step  # eq. (23)
+        if self._filter is not None:
+            u_next = u + self._filter(u_next - u)
+
+        keep_inputs = max(self.input_order - 1, 1)
+        return LawState(
+            law=self.name,
+            k=k_next,
+            u=readonly(u_next),
+            y_d=state.y_d,
+            past_inputs=readonly(np.concatenate((u[None], state.past_inputs[: keep_inputs - 1]))),
+            y_prev=frozen_array(y_k),
+            phi=readonly(np.concatenate((phi_next[None], state.phi[: self.phi_order - 1]))),
+            psi=psi_next,
+            dd=dd_next,
+        )
