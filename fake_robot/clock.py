@@ -1,0 +1,229 @@
+"""How simulated time advances: the physics stepper and the two clocks that drive it.
+
+:class:`Physics` owns the arm and the active set-point law (:mod:`fake_robot.motion`) and
+advances both in steps of ``arm.physics_dt`` (1 ms). A clock decides when:
+
+* :class:`RealtimeClock` (``--clock realtime``): a task keeps the physics level with the wall
+  clock, stepping it in batches of about two milliseconds, as the robot cabinet does. Servo
+  samples only write registers; motions take their real time.
+* :class:`LockstepClock` (``--clock lockstep``): simulated time stands still until a client
+  drives it. Every servo sample advances the physics by one control period (1/30 s by default)
+  before its reply is computed, so the reply to sample ``u(t)`` is the state ``y(t+1)``;
+  point-to-point motions are computed as fast as the CPU allows. The server still keeps a
+  minimal wall-clock gap between a motion's acknowledgement and its completion line.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+import structlog
+from numpy.typing import NDArray
+
+from fake_robot.arm import Arm
+from fake_robot.motion import HoldPosition, JointPath, SetpointLaw
+
+__all__ = ["Clock", "LockstepClock", "Physics", "RealtimeClock", "make_clock"]
+
+DEFAULT_PERIOD_S = 1.0 / 30.0
+"""KST control period of the rehabilitation controller, s."""
+REALTIME_TICK_S = 2e-3
+"""Wall-clock interval between two batches of the realtime clock, s."""
+REALTIME_MAX_BATCH = 200
+"""Most physics steps the realtime clock runs in one batch; beyond that it drops time."""
+LOCKSTEP_MOTION_CHUNK = 250
+"""Physics steps of a lockstep motion between two yields to the event loop."""
+
+_log = structlog.get_logger("fake_robot.clock")
+
+
+class Physics:
+    """The arm and the set-point law that drives it, advanced one physics step at a time.
+
+    Parameters
+    ----------
+    arm : Arm
+        The simulated arm.
+    on_fault : callable, optional
+        Called with the exception when the arm refuses a set-point (a non-finite or
+        out-of-range destination); the law has already been replaced by a hold at the measured
+        posture, as a Sunrise servo that throws stops the robot.
+    """
+
+    def __init__(self, arm: Arm, on_fault: Callable[[ValueError], None] | None = None) -> None:
+        self.arm = arm
+        self.dt = arm.physics_dt
+        self.steps = 0
+        """Physics steps taken since creation."""
+        self.law: SetpointLaw = HoldPosition(arm.q)
+        self.on_fault = on_fault
+
+    @property
+    def time_s(self) -> float:
+        """Simulated time since creation, s."""
+        return self.steps * self.dt
+
+    def hold(self, q: NDArray[np.float64] | None = None) -> None:
+        """Stand still at ``q`` (default: the measured posture)."""
+        self.law = HoldPosition(self.arm.q if q is None else q)
+
+    def advance(self, steps: int, motion: JointPath | None = None) -> None:
+        """Run ``steps`` physics steps of the active law, or fewer once ``motion`` has finished."""
+        arm = self.arm
+        for _ in range(steps):
+            if motion is not None and motion.finished:
+                return
+            setpoint = self.law.setpoint(arm.q)
+            try:
+                arm.step(setpoint)
+            except ValueError as exc:
+                self.hold()
+                if self.on_fault is not None:
+                    self.on_fault(exc)
+            self.steps += 1
+
+
+class Clock(Protocol):
+    """When the physics advances, relative to servo samples, motions and the wall clock."""
+
+    physics: Physics
+    name: str
+
+    def start(self) -> None:
+        """Begin (the realtime clock starts its stepping task)."""
+        ...
+
+    async def close(self) -> None:
+        """Stop advancing."""
+        ...
+
+    def on_servo_sample(self) -> None:
+        """A servo sample has been written to the registers; called before its reply."""
+        ...
+
+    async def run_motion(self, motion: JointPath) -> None:
+        """Return once ``motion`` (the active law) has finished."""
+        ...
+
+
+class RealtimeClock:
+    """Physics follows the wall clock (``--clock realtime``).
+
+    Parameters
+    ----------
+    physics : Physics
+        What to advance.
+    """
+
+    name = "realtime"
+
+    def __init__(self, physics: Physics) -> None:
+        self.physics = physics
+        self._task: asyncio.Task[None] | None = None
+        self._waiters: list[tuple[JointPath, asyncio.Event]] = []
+
+    def start(self) -> None:
+        """Start the stepping task on the running event loop."""
+        if self._task is None:
+            self._task = asyncio.get_running_loop().create_task(self._run(), name="physics")
+
+    async def close(self) -> None:
+        """Stop the stepping task."""
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+
+    def on_servo_sample(self) -> None:
+        """Nothing: the stepping task runs the servo."""
+
+    async def run_motion(self, motion: JointPath) -> None:
+        """Wait until the stepping task has finished ``motion``."""
+        if motion.finished:
+            return
+        finished = asyncio.Event()
+        self._waiters.append((motion, finished))
+        await finished.wait()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        dt = self.physics.dt
+        origin = loop.time()
+        done = 0
+        while True:
+            await asyncio.sleep(REALTIME_TICK_S)
+            due = int((loop.time() - origin) / dt) - done
+            if due > REALTIME_MAX_BATCH:
+                _log.warning(
+                    "clock.overrun", dropped_ms=round((due - REALTIME_MAX_BATCH) * dt * 1e3)
+                )
+                origin += (due - REALTIME_MAX_BATCH) * dt
+                due = REALTIME_MAX_BATCH
+            if due > 0:
+                self.physics.advance(due)
+                done += due
+            if self._waiters:
+                for waiter in [w for w in self._waiters if w[0].finished]:
+                    self._waiters.remove(waiter)
+                    waiter[1].set()
+
+
+class LockstepClock:
+    """Physics advances one control period per servo sample (``--clock lockstep``).
+
+    Parameters
+    ----------
+    physics : Physics
+        What to advance.
+    period_s : float, s
+        Simulated time per servo sample, default 1/30 s.
+    """
+
+    name = "lockstep"
+
+    def __init__(self, physics: Physics, period_s: float = DEFAULT_PERIOD_S) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period must be positive, got {period_s!r} s")
+        self.physics = physics
+        self.period_s = period_s
+        self._steps_per_sample = period_s / physics.dt
+        self._debt = 0.0
+
+    def start(self) -> None:
+        """Nothing to start."""
+
+    async def close(self) -> None:
+        """Nothing to stop."""
+
+    def on_servo_sample(self) -> None:
+        """Advance one period (whole physics steps; the fraction carries to the next sample)."""
+        self._debt += self._steps_per_sample
+        steps = int(self._debt + 1e-9)
+        self._debt -= steps
+        self.physics.advance(steps)
+
+    async def run_motion(self, motion: JointPath) -> None:
+        """Compute ``motion`` to its end, yielding to the event loop between chunks."""
+        while not motion.finished:
+            self.physics.advance(LOCKSTEP_MOTION_CHUNK, motion)
+            await asyncio.sleep(0)
+
+
+def make_clock(name: str, physics: Physics, period_s: float = DEFAULT_PERIOD_S) -> Clock:
+    """Build a clock by its CLI name, ``"realtime"`` or ``"lockstep"``.
+
+    Raises
+    ------
+    ValueError
+        For another name or a non-positive period.
+    """
+    if name == "realtime":
+        return RealtimeClock(physics)
+    if name == "lockstep":
+        return LockstepClock(physics, period_s)
+    raise ValueError(f"unknown clock {name!r}; use realtime or lockstep")
