@@ -165,7 +165,10 @@ def iteration_metrics(
 
 
 def _below(values: NDArray[np.float64], threshold: float | Sequence[float], name: str) -> bool:
-    bound = np.broadcast_to(np.asarray(threshold, dtype=np.float64), values.shape)
+    bound = np.asarray(threshold, dtype=np.float64)
+    if bound.shape not in ((), values.shape):
+        raise ValueError(f"{name}: expected one value or {values.size}, got shape {bound.shape}")
+    bound = np.broadcast_to(bound, values.shape)
     if not np.all(np.isfinite(bound) & (bound >= 0)):
         raise ValueError(f"{name}: thresholds must be finite and >= 0, got {bound.tolist()}")
     return bool(np.all(values <= bound))

@@ -195,7 +195,12 @@ class SafetyLimits:
         if not (math.isfinite(period) and period > 0):
             raise SafetyLimitsError("period", f"must be > 0 s, got {period}")
         size = len(model.joint_names)
-        tracking = np.broadcast_to(np.asarray(tracking_error_max, dtype=np.float64), (size,))
+        tracking = np.asarray(tracking_error_max, dtype=np.float64)
+        if tracking.shape not in ((), (size,)):
+            raise SafetyLimitsError(
+                "tracking_error_max", f"expected one value or {size}, got shape {tracking.shape}"
+            )
+        tracking = np.broadcast_to(tracking, (size,))
         if not np.all(np.isfinite(tracking) & (tracking > 0)):
             raise SafetyLimitsError(
                 "tracking_error_max", f"must be > 0 rad, got {np.asarray(tracking).tolist()}"
@@ -353,7 +358,8 @@ def _first_breach(
     low = u < limits.position_min
     high = u > limits.position_max
     previous = np.vstack([q_start, u[:-1]])
-    step = np.abs(u - previous)
+    with np.errstate(over="ignore"):  # a step of two huge opposite values is inf: a breach
+        step = np.abs(u - previous)
     too_fast = step > limits.max_step
     rows = np.flatnonzero((low | high | too_fast).any(axis=1))
     if rows.size == 0:
