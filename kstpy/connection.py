@@ -42,6 +42,7 @@ import socket
 from collections import deque
 from collections.abc import Callable
 from enum import Enum
+from typing import cast
 
 from kstpy.errors import (
     KstConnectError,
@@ -125,6 +126,12 @@ class Connection(asyncio.Protocol):
     def is_open(self) -> bool:
         """Whether calls can still be made (``IDLE`` or ``BUSY``)."""
         return self._state is _IDLE or self._state is _BUSY
+
+    async def __aenter__(self) -> Connection:
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.close()
 
     # --- public calls ------------------------------------------------------------
 
@@ -396,8 +403,8 @@ class Connection(asyncio.Protocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         """Keep the transport and turn Nagle's algorithm off."""
-        assert isinstance(transport, asyncio.Transport)
-        self._transport = transport
+        # uvloop's transports implement asyncio.Transport without subclassing it.
+        self._transport = cast(asyncio.Transport, transport)
         sock = transport.get_extra_info("socket")
         if sock is not None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)

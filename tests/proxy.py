@@ -55,9 +55,9 @@ class Faults:
         Replaces each line's bytes before forwarding.
     cut_after : int or None
         After forwarding this many lines, close both connections.
-    stall_at : int or None
-        Forward the first half of line ``stall_at`` and then nothing more in
-        this direction; the connections stay open.
+    stall : LineFilter or None
+        Forward the first half of the first line it selects and then nothing
+        more in this direction; the connections stay open.
     drip : float, s
         Forward byte by byte with this pause between bytes (0: off).
     """
@@ -70,8 +70,13 @@ class Faults:
     drop: LineFilter | None = None
     garble: LineEdit | None = None
     cut_after: int | None = None
-    stall_at: int | None = None
+    stall: LineFilter | None = None
     drip: float = 0.0
+
+
+def every_line(_index: int, _line: bytes) -> bool:
+    """A :data:`LineFilter` selecting every line."""
+    return True
 
 
 def nth(*indices: int) -> LineFilter:
@@ -194,14 +199,18 @@ class FaultProxy:
                     break
                 if stalled:
                     continue
+                faults = getattr(self, direction)
                 i, index = index, index + 1
+                if faults.cut_after is not None and i >= faults.cut_after:
+                    close_both()
+                    break
                 if faults.drop is not None and faults.drop(i, line):
                     continue
                 if faults.garble is not None:
                     line = faults.garble(i, line)
                 if faults.delay > 0.0:
                     await asyncio.sleep(faults.delay)
-                if faults.stall_at is not None and i == faults.stall_at:
+                if faults.stall is not None and faults.stall(i, line):
                     await self._write(writer, line[: max(1, len(line) // 2)], faults)
                     stalled = True
                     continue
