@@ -207,9 +207,9 @@ def iterations_to_reach(median: FloatArray, threshold: float) -> int | None:
 
 
 def format_table(medians: dict[str, FloatArray], floor: float) -> str:
-    """A Markdown table: median max |e| at the table's iterations and the iterations to reach."""
+    """Markdown table: median max |e| at the table's iterations and the last, iterations to reach."""
     iterations = len(next(iter(medians.values())))
-    shown = [k for k in TABLE_ITERATIONS if k <= iterations]
+    shown = [k for k in TABLE_ITERATIONS if k < iterations] + [iterations]
     header = ["law", *[f"k={k}" for k in shown], *[f"to {t:g}" for t in THRESHOLDS]]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for name, median in medians.items():

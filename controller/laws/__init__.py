@@ -7,7 +7,7 @@ alignment of inputs and outputs is documented in :mod:`controller.laws.state`.
 """
 
 from controller.laws.delay import DelayEstimate, identify_delay
-from controller.laws.factory import LAW_NAMES, law_from_config
+from controller.laws.factory import LAW_NAMES, law_from_config, params_from_config
 from controller.laws.filters import ZeroPhaseLowpass
 from controller.laws.mfailc import Mfailc
 from controller.laws.parameters import MfailcParams, UchailcParams
@@ -38,4 +38,5 @@ __all__ = [
     "check_theorems",
     "identify_delay",
     "law_from_config",
+    "params_from_config",
 ]

@@ -27,25 +27,37 @@ def _as_field_value(value: Any) -> Any:
     return tuple(value) if isinstance(value, list) else value
 
 
-def law_from_config(name: str, params: Mapping[str, Any], n_joints: int) -> LearningLaw:
-    """Make the law ``name`` ("uchailc" or "mfailc") with ``params`` for n_joints columns.
+def params_from_config(name: str, params: Mapping[str, Any]) -> UchailcParams | MfailcParams:
+    """The parameter set of the law ``name`` ("uchailc" or "mfailc") from a mapping.
 
     Raises
     ------
     ValueError
-        If the name is unknown, a key is unknown, or a value is out of range or of the wrong
-        length; the message starts with the name of the key (or "law" for the name).
+        If the name is unknown, a key is unknown, or a value is out of range; the message starts
+        with the name of the key (or "law" for the name).
     """
     if name not in LAW_NAMES:
         raise ValueError(f"law: expected one of {', '.join(LAW_NAMES)}, got {name!r}")
-    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 1:
-        raise ValueError(f"n_joints: expected a positive integer, got {n_joints!r}")
     params_type = UchailcParams if name == "uchailc" else MfailcParams
     known = field_names(params_type)
     for key in params:
         if key not in known:
             raise ValueError(f"{key}: unknown parameter of {name}; known: {', '.join(known)}")
     values = {key: _as_field_value(value) for key, value in params.items()}
-    if name == "uchailc":
-        return Uchailc(UchailcParams(**values), n_joints)
-    return Mfailc(MfailcParams(**values), n_joints)
+    return params_type(**values)
+
+
+def law_from_config(name: str, params: Mapping[str, Any], n_joints: int) -> LearningLaw:
+    """Make the law ``name`` ("uchailc" or "mfailc") with ``params`` for n_joints columns.
+
+    Raises
+    ------
+    ValueError
+        As :func:`params_from_config`, and if a per-joint value does not have n_joints entries.
+    """
+    if isinstance(n_joints, bool) or not isinstance(n_joints, int) or n_joints < 1:
+        raise ValueError(f"n_joints: expected a positive integer, got {n_joints!r}")
+    parsed = params_from_config(name, params)
+    if isinstance(parsed, UchailcParams):
+        return Uchailc(parsed, n_joints)
+    return Mfailc(parsed, n_joints)

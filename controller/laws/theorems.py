@@ -16,11 +16,14 @@ from __future__ import annotations
 
 import itertools
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from controller.laws.factory import params_from_config
 from controller.laws.parameters import JointValue, MfailcParams, UchailcParams, per_joint
 
 FloatArray = NDArray[np.float64]
@@ -34,6 +37,10 @@ class TheoremConditionWarning(UserWarning):
 class PlantBounds:
     """Bounds on the plant that the theorems assume.
 
+    The defaults are assumptions for a joint position servo (commanded to measured position):
+    a gain of at most 1, a disturbance gain of at most 1, and changes of the input between
+    iterations of at most 0.1 rad. Give measured values where you have them.
+
     Attributes
     ----------
     b : bound on |φ_k(t)|, the gain from Δu to Δy (Lemma 1), output unit per input unit.
@@ -42,9 +49,9 @@ class PlantBounds:
     d : bound on |d_k(t)| (Assumption 3); None uses the configuration's ``d_bar``.
     """
 
-    b: JointValue
-    c: JointValue
-    a: JointValue
+    b: JointValue = 1.0
+    c: JointValue = 1.0
+    a: JointValue = 0.1
     d: JointValue | None = None
 
 
@@ -249,7 +256,11 @@ def _check_mfailc(params: MfailcParams, bounds: PlantBounds) -> list[TheoremCond
 
 
 def check_theorems(
-    params: UchailcParams | MfailcParams, bounds: PlantBounds, *, warn: bool = True
+    params: UchailcParams | MfailcParams | Mapping[str, Any],
+    bounds: PlantBounds | None = None,
+    *,
+    law: str = "uchailc",
+    warn: bool = True,
 ) -> TheoremReport:
     """Evaluate the conditions of Theorems 1 and 2 for a configuration.
 
@@ -259,14 +270,25 @@ def check_theorems(
 
     Parameters
     ----------
-    params : the configuration.
-    bounds : the plant's bounds b, c, a, d.
+    params : the configuration: a parameter set, or a mapping as loaded from YAML for ``law``.
+    bounds : the plant's bounds b, c, a, d; None for the position-servo defaults of
+        :class:`PlantBounds`.
+    law : "uchailc" or "mfailc", the law a mapping configures.
     warn : issue one :class:`TheoremConditionWarning` naming the failed conditions, if any.
 
     Returns
     -------
     TheoremReport
+
+    Raises
+    ------
+    ValueError
+        If a mapping does not make a valid parameter set (see
+        :func:`controller.laws.factory.params_from_config`).
     """
+    if not isinstance(params, UchailcParams | MfailcParams):
+        params = params_from_config(law, params)
+    bounds = PlantBounds() if bounds is None else bounds
     conditions = (
         _check_uchailc(params, bounds)
         if isinstance(params, UchailcParams)
