@@ -207,7 +207,7 @@ def iterations_to_reach(median: FloatArray, threshold: float) -> int | None:
 
 
 def format_table(medians: dict[str, FloatArray], floor: float) -> str:
-    """Markdown table: median max |e| at the table's iterations and the last, iterations to reach."""
+    """Markdown table: median max |e| at chosen iterations and the last; iterations to reach."""
     iterations = len(next(iter(medians.values())))
     shown = [k for k in TABLE_ITERATIONS if k < iterations] + [iterations]
     header = ["law", *[f"k={k}" for k in shown], *[f"to {t:g}" for t in THRESHOLDS]]
