@@ -38,7 +38,9 @@ def test_unknown_key_is_named(tmp_path: Path) -> None:
 
 
 def test_out_of_range_value_is_named_with_the_value(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"safety\.velocity_fraction: .*less than or equal to 1 .*1\.5"):
+    with pytest.raises(
+        ConfigError, match=r"safety\.velocity_fraction: .*less than or equal to 1 .*1\.5"
+    ):
         load_config(write(tmp_path, "safety:\n  velocity_fraction: 1.5\n"))
 
 
