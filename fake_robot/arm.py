@@ -5,7 +5,8 @@ servo destination) and calls :meth:`Arm.step` with it; between steps it reads th
 Two arms implement the contract:
 
 * :class:`KinematicArm` (here): follows the set-point exactly, only clipped to the joint velocity
-  limits; its torques are the gravity torques of the URDF (Pinocchio). For fast protocol tests.
+  limits; its torques are the gravity torques of the URDF (Pinocchio) and, with a patient, the
+  patient's quasi-static wrench. For fast protocol tests.
 * :class:`fake_robot.dynamics.PinocchioArm`: rigid-body dynamics under a stiff joint impedance,
   with friction, saturation, joint stops and a patient on the handle.
 
@@ -22,6 +23,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from fake_robot.patient import Patient
 from kstpy.models import RobotModel, load_model, pinocchio_model
 
 __all__ = ["Arm", "KinematicArm", "UnsafeCommandError", "check_joint_positions"]
@@ -108,7 +110,10 @@ def check_joint_positions(
         If ``q`` has the wrong shape, a non-finite value or a value outside the range; the
         message names the joint and the value.
     """
-    array = np.asarray(q, dtype=np.float64)
+    try:
+        array = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise UnsafeCommandError(f"{what} is not an array of numbers: {error}") from None
     if array.shape != model.position_max.shape:
         raise UnsafeCommandError(
             f"{what} has shape {array.shape}, expected {model.position_max.shape}"
@@ -133,8 +138,10 @@ class KinematicArm:
     """An ideal position-controlled arm: it moves to the set-point within one step.
 
     Each step moves every joint to the set-point, clipped to ``velocity_max * physics_dt``.
-    Torque sensors read the URDF gravity torques (Pinocchio, zero velocity and acceleration);
-    there is no patient, so external torques and wrench are zero.
+    The patient, if any, does not move the arm: its wrench (its force plus the passive arm's
+    weight, no inertia) is evaluated when a getter asks, at the current flange pose and velocity.
+    Torque sensors read the quasi-static joint torques ``g(q) - J^T F`` (Pinocchio gravity with
+    zero velocity and acceleration).
 
     Parameters
     ----------
@@ -142,19 +149,35 @@ class KinematicArm:
         The robot; default ``load_model("iiwa7_r800")``.
     physics_dt : float
         Physics step [s].
+    patient : Patient, optional
+        The patient holding the handle; None for a free flange. Its ``dt`` must equal
+        ``physics_dt``.
     """
 
-    def __init__(self, model: RobotModel | None = None, *, physics_dt: float = PHYSICS_DT) -> None:
+    def __init__(
+        self,
+        model: RobotModel | None = None,
+        *,
+        physics_dt: float = PHYSICS_DT,
+        patient: Patient | None = None,
+    ) -> None:
         if not physics_dt > 0.0:
             raise ValueError(f"physics_dt must be positive, got {physics_dt!r} s")
+        if patient is not None and patient.dt != physics_dt:
+            raise ValueError(
+                f"patient dt = {patient.dt!r} s differs from physics_dt = {physics_dt!r} s"
+            )
         self.model = model if model is not None else load_model()
         self.physics_dt = physics_dt
+        self.patient = patient
+        self._session_step = 0
         self._pin_model = pinocchio_model(self.model)
         self._pin_data = self._pin_model.createData()
         self._flange_id = self._pin_model.getFrameId(self.model.flange_frame)
         self._max_step = self.model.velocity_max * physics_dt
         self._q = np.array(self.model.homes["zero"], dtype=np.float64)
         self._dq = np.zeros_like(self._q)
+        self._place_patient()
 
     @property
     def q(self) -> NDArray[np.float64]:
@@ -172,15 +195,16 @@ class KinematicArm:
         increment = np.clip(target - self._q, -self._max_step, self._max_step)
         self._q += increment
         np.divide(increment, self.physics_dt, out=self._dq)
+        self._session_step += 1
 
     def measured_torques(self) -> NDArray[np.float64]:
-        """Gravity torques at the current posture, shape (7,), N m."""
+        """Quasi-static joint torques ``g(q) - J^T F``, shape (7,), N m."""
         gravity = pin.computeGeneralizedGravity(self._pin_model, self._pin_data, self._q)
-        return np.array(gravity, dtype=np.float64)
+        return np.asarray(gravity - self.external_torques(), dtype=np.float64)
 
     def external_torques(self) -> NDArray[np.float64]:
-        """Zero, shape (7,), N m: the kinematic arm has no patient."""
-        return np.zeros(self.model.dof)
+        """Joint torques ``J^T F`` of :meth:`external_wrench`, shape (7,), N m."""
+        return np.asarray(self._jacobian().T @ self.external_wrench(), dtype=np.float64)
 
     def flange_pose(self) -> NDArray[np.float64]:
         """Flange pose in the base frame, shape (4, 4), metres."""
@@ -188,13 +212,42 @@ class KinematicArm:
         return np.array(self._pin_data.oMf[self._flange_id].homogeneous, dtype=np.float64)
 
     def external_wrench(self) -> NDArray[np.float64]:
-        """Zero, shape (6,): force N, moment N m."""
-        return np.zeros(6)
+        """The patient's wrench, shape (6,): force N (with the arm weight), moment N m; base."""
+        wrench = np.zeros(6)
+        if self.patient is None:
+            return wrench
+        jacobian = self._jacobian()
+        position = self._pin_data.oMf[self._flange_id].translation.copy()
+        self.patient.force(self._session_step, position, jacobian[:3] @ self._dq, wrench[:3])
+        gravity = self._pin_model.gravity.linear
+        wrench[:3] += self.patient.config.arm_mass * gravity
+        return wrench
 
     def reset(self, q: NDArray[np.float64]) -> None:
-        """Place the arm at rest at ``q`` (7,), rad."""
+        """Place the arm at rest at ``q`` (7,), rad; the patient is anchored there (time 0)."""
         self._q[:] = check_joint_positions(q, self.model, what="reset posture")
         self._dq[:] = 0.0
+        self._place_patient()
 
     def start_session(self) -> None:
-        """Nothing to draw: the kinematic arm has no patient."""
+        """A new repetition: the patient draws its variation, anchored at the current hand."""
+        self._session_step = 0
+        if self.patient is not None:
+            self.patient.start_session(self.flange_pose()[:3, 3])
+
+    def _place_patient(self) -> None:
+        self._session_step = 0
+        if self.patient is not None:
+            self.patient.place(self.flange_pose()[:3, 3])
+
+    def _jacobian(self) -> NDArray[np.float64]:
+        """Flange Jacobian, base-aligned axes, shape (6, 7); also updates the flange placement."""
+        return np.asarray(
+            pin.computeFrameJacobian(
+                self._pin_model,
+                self._pin_data,
+                self._q,
+                self._flange_id,
+                pin.LOCAL_WORLD_ALIGNED,
+            )
+        )

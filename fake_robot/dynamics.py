@@ -1,0 +1,451 @@
+"""The arm as rigid-body dynamics under KUKA's stiff joint position servo, with a patient.
+
+:class:`PinocchioArm` implements :class:`fake_robot.arm.Arm`. Per physics step ``h`` (1 ms):
+
+1. The set-point is checked (:func:`fake_robot.arm.check_joint_positions`); a bad one raises
+   :class:`fake_robot.arm.UnsafeCommandError` before any state changes.
+2. Servo: ``tau_m = sat(kp (q_dest - q) - kd dq + g_hat(q))``, a joint PD with gravity
+   compensation from a deliberately imperfect model (link masses and centres of mass off by
+   :attr:`PhysicsConfig.mass_error` and :attr:`PhysicsConfig.com_error`), saturated at the
+   datasheet torques.
+3. Friction in the gears: ``tau_f = fv dq + fc tanh(dq / v_c)`` (viscous plus smooth Coulomb).
+4. Forward dynamics with Pinocchio's ABA, with the reflected rotor inertia as armature and the
+   patient's passive arm mass as a point mass on the flange:
+   ``(M(q) + A) ddq + c(q, dq) + g(q) = tau_m - tau_f + J^T F_patient``.
+5. Semi-implicit Euler: ``dq += h ddq``, ``q += h dq``. Joint speeds are clamped to the datasheet
+   limits; a joint that reaches its range limit stops there (an inelastic hard stop).
+6. Every :attr:`PhysicsConfig.slow_period` steps (4 ms) the slowly varying torques are sampled
+   and held: the servo's gravity feed-forward ``g_hat(q)`` and the patient's force at the
+   flange's pose and velocity (with its joint torques ``J^T F``).
+
+Torque readings:
+
+* :meth:`PinocchioArm.measured_torques` is what the output-side joint torque sensors read: the
+  motor torque minus the gear friction minus the torque that accelerates the rotors,
+  ``tau_m - tau_f - A ddq``, which equals ``M ddq + c + g - J^T F`` of the links (with the
+  patient's mass). At rest it is ``g(q) - J^T F_patient`` plus the weight of the arm load.
+* :meth:`PinocchioArm.external_torques` is ``J(q)^T`` times :meth:`external_wrench`, the whole
+  patient wrench: its force plus the passive arm's weight and inertial reaction
+  ``m (g - a_flange)`` (with the acceleration of the last step).
+"""
+
+from __future__ import annotations
+
+from operator import le
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from fake_robot.arm import check_joint_positions
+from fake_robot.patient import Patient
+from fake_robot.physics_config import PhysicsConfig
+from kstpy.models import RobotModel, load_model, pinocchio_model
+
+__all__ = ["PinocchioArm", "UnstableServoError"]
+
+_STABILITY_MARGIN = 2.0
+"""Largest allowed h^2 kp / m + 2 h kd / m per joint: half the semi-implicit Euler bound of 4."""
+
+_STABILITY_POSTURES = 16
+"""Random postures (fixed seed) at which the coupled closed loop is checked, besides the homes."""
+
+
+class UnstableServoError(ValueError):
+    """The servo parameters would make the closed loop unstable at the physics step."""
+
+
+class PinocchioArm:
+    """A simulated iiwa: Pinocchio dynamics at 1 kHz under a stiff joint impedance servo.
+
+    Parameters
+    ----------
+    model : RobotModel, optional
+        The robot; default ``load_model("iiwa7_r800")``.
+    config : PhysicsConfig, optional
+        Physics and servo parameters; default ``PhysicsConfig()``.
+    patient : Patient, optional
+        The patient holding the handle; None for a free flange. Its ``dt`` must equal the
+        physics step.
+
+    Raises
+    ------
+    UnstableServoError
+        If the gains are too high for the step size, for any joint or for the coupled arm at a
+        set of reference postures; the message names the joint and the value.
+    ValueError
+        If the patient's time step differs from the physics step.
+
+    Attributes
+    ----------
+    stiffness, damping : ndarray, shape (7,)
+        Servo gains kp [N m/rad] and kd [N m s/rad] in use.
+    armature : ndarray, shape (7,)
+        Reflected rotor inertia [kg m^2].
+    """
+
+    def __init__(
+        self,
+        model: RobotModel | None = None,
+        config: PhysicsConfig | None = None,
+        patient: Patient | None = None,
+    ) -> None:
+        self.model = model if model is not None else load_model()
+        self.config = config if config is not None else PhysicsConfig()
+        self.physics_dt = self.config.physics_dt
+        self.patient = patient
+        if patient is not None and patient.dt != self.physics_dt:
+            raise ValueError(
+                f"patient dt = {patient.dt!r} s differs from physics_dt = {self.physics_dt!r} s"
+            )
+        cfg = self.config
+        dof = self.model.dof
+
+        self._model = pinocchio_model(self.model)
+        self._model.gravity.linear = np.array(cfg.gravity, dtype=np.float64)
+        self.armature = np.asarray(cfg.rotor_inertia, dtype=np.float64) * cfg.gear_ratio**2
+        self._model.armature = self.armature.copy()
+        self._flange_id = self._model.getFrameId(self.model.flange_frame)
+        self._viscous = _joint_values(cfg.viscous_friction, self._model.damping)
+        self._coulomb = _joint_values(cfg.coulomb_friction, self._model.friction)
+
+        self.stiffness, self.damping = self._servo_gains()
+        self._check_stability()
+
+        self._servo_model = _servo_gravity_model(self.model, cfg)
+        self._servo_data = self._servo_model.createData()
+        self.arm_load = 0.0 if patient is None else patient.config.arm_mass
+        """Passive arm mass carried at the flange origin [kg]."""
+        if self.arm_load > 0.0:
+            frame = self._model.frames[self._flange_id]
+            load = pin.Inertia(self.arm_load, frame.placement.translation, np.zeros((3, 3)))
+            self._model.inertias[frame.parentJoint] = self._model.inertias[frame.parentJoint] + load
+        self._data = self._model.createData()
+        self._getter_data = self._model.createData()
+
+        # Workspace: one buffer, so that the servo, the net torque and the integrator are one
+        # matrix product each. Blocks of 7: [g_hat | q_dest | q | dq | ddq | tanh(dq / v_c) |
+        # tau_ext | tau_m].
+        self._work = np.zeros(8 * dof)
+        blocks = [self._work[i * dof : (i + 1) * dof] for i in range(8)]
+        self._feedforward, self._q_dest, self._q, self._dq, self._ddq = blocks[:5]
+        self._coulomb_shape, self._tau_ext, self._tau_motor = blocks[5:]
+        identity, zero = np.eye(dof), np.zeros((dof, dof))
+        kp, kd = np.diag(self.stiffness), np.diag(self.damping)
+        servo_on = 1.0 if cfg.servo_enabled else 0.0
+        servo_matrix = servo_on * np.hstack([identity, kp, -kp, -kd])
+        viscous, coulomb = np.diag(self._viscous), np.diag(self._coulomb)
+        net_matrix = np.hstack([-viscous, zero, -coulomb, identity, identity])
+        h = cfg.physics_dt
+        # Semi-implicit Euler: dq' = dq + h ddq, q' = q + h dq' = q + h dq + h^2 ddq.
+        integrator = np.block([[h * identity, h * h * identity], [zero, h * identity]])
+        self._tau_net = np.zeros(dof)
+        self._tau_max = np.array(self.model.torque_max, dtype=np.float64)
+        state_min = np.concatenate([self.model.position_min, -self.model.velocity_max])
+        state_max = np.concatenate([self.model.position_max, self.model.velocity_max])
+        self._patient_force = np.zeros(3)
+        self._flange_velocity = np.zeros(3)
+        self._session_step = 0
+        w = self._work
+        self._hot = (
+            self.model.position_min.tolist(),
+            self.model.position_max.tolist(),
+            (dof,),
+            cfg.slow_period,
+            self._q_dest,
+            servo_matrix,
+            w[0 : 4 * dof],
+            self._tau_motor,
+            self._tau_max,
+            -self._tau_max,
+            self._dq,
+            1.0 / cfg.coulomb_velocity,
+            self._coulomb_shape,
+            net_matrix,
+            w[3 * dof : 8 * dof],
+            self._tau_net,
+            self._model,
+            self._data,
+            self._q,
+            self._ddq,
+            integrator,
+            np.zeros(2 * dof),
+            w[2 * dof : 4 * dof],
+            w[3 * dof : 5 * dof],
+            state_min.tolist(),
+            state_max.tolist(),
+        )
+        self._q[:] = self.model.homes["zero"]
+        self._place_patient()
+
+    @property
+    def q(self) -> NDArray[np.float64]:
+        """Joint positions, shape (7,), rad (a copy)."""
+        return self._q.copy()
+
+    @property
+    def dq(self) -> NDArray[np.float64]:
+        """Joint velocities, shape (7,), rad/s (a copy)."""
+        return self._dq.copy()
+
+    def step(self, q_dest: NDArray[np.float64]) -> None:
+        """Advance one physics step toward the set-point ``q_dest`` (7,), rad.
+
+        Raises
+        ------
+        fake_robot.arm.UnsafeCommandError
+            If ``q_dest`` is not finite, has the wrong shape or leaves the joint range; the arm
+            is unchanged.
+        """
+        (
+            dest_min,
+            dest_max,
+            shape,
+            slow_period,
+            q_dest_block,
+            servo_matrix,
+            servo_input,
+            tau_motor,
+            tau_max,
+            tau_min,
+            dq,
+            inverse_coulomb_velocity,
+            coulomb_shape,
+            net_matrix,
+            net_input,
+            tau_net,
+            model,
+            data,
+            q,
+            ddq,
+            integrator,
+            increment,
+            state,
+            integrator_input,
+            state_min,
+            state_max,
+        ) = self._hot
+        # Fast path of check_joint_positions; any doubt goes to the full check and its message.
+        if not (
+            isinstance(q_dest, np.ndarray)
+            and q_dest.dtype == np.float64
+            and q_dest.shape == shape
+            and all(map(le, dest_min, values := q_dest.tolist()))
+            and all(map(le, values, dest_max))
+        ):
+            q_dest = check_joint_positions(q_dest, self.model)
+        if self._session_step % slow_period == 0:
+            self._refresh_slow_torques()
+        self._session_step += 1
+        # ndarray.dot and slice assignment: a third of np.dot's and np.copyto's call overhead.
+        q_dest_block[:] = q_dest
+        servo_matrix.dot(servo_input, out=tau_motor)
+        np.minimum(tau_motor, tau_max, out=tau_motor)
+        np.maximum(tau_motor, tau_min, out=tau_motor)
+        np.multiply(dq, inverse_coulomb_velocity, out=coulomb_shape)
+        np.tanh(coulomb_shape, out=coulomb_shape)
+        net_matrix.dot(net_input, out=tau_net)
+        ddq[:] = pin.aba(model, data, q, dq, tau_net, pin.Convention.WORLD)
+        integrator.dot(integrator_input, out=increment)
+        np.add(state, increment, out=state)
+        values = state.tolist()
+        if not (all(map(le, state_min, values)) and all(map(le, values, state_max))):
+            self._enforce_limits()
+
+    def motor_torques(self) -> NDArray[np.float64]:
+        """Motor torque of the last step, after saturation, shape (7,), N m (joint side)."""
+        return self._tau_motor.copy()
+
+    def measured_torques(self) -> NDArray[np.float64]:
+        """Joint torque sensor reading of the last step, shape (7,), N m.
+
+        ``tau_m - tau_f - A ddq``: motor torque minus gear friction minus rotor acceleration.
+        """
+        return np.asarray(self._tau_net - self._tau_ext - self.armature * self._ddq)
+
+    def external_wrench(self) -> NDArray[np.float64]:
+        """The patient's wrench on the flange, shape (6,): force N then moment N m, base frame.
+
+        The sampled patient force plus the passive arm's weight and inertial reaction
+        ``m (g - a)``, ``a`` the flange acceleration with the last step's joint acceleration.
+        The moment is zero: the hand holds the handle at the flange origin.
+        """
+        wrench = np.zeros(6)
+        wrench[:3] = self._patient_force
+        if self.arm_load > 0.0:
+            model, data = self._model, self._getter_data
+            pin.forwardKinematics(model, data, self._q, self._dq, self._ddq)
+            pin.updateFramePlacement(model, data, self._flange_id)
+            acceleration = pin.getFrameClassicalAcceleration(
+                model, data, self._flange_id, pin.LOCAL_WORLD_ALIGNED
+            ).linear
+            wrench[:3] += self.arm_load * (model.gravity.linear - acceleration)
+        return wrench
+
+    def external_torques(self) -> NDArray[np.float64]:
+        """Joint torques of :meth:`external_wrench` at the current posture, ``J^T F``, (7,) N m."""
+        jacobian = pin.computeFrameJacobian(
+            self._model, self._getter_data, self._q, self._flange_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        return np.asarray(jacobian.T @ self.external_wrench())
+
+    def flange_pose(self) -> NDArray[np.float64]:
+        """Flange pose in the base frame, shape (4, 4), metres."""
+        pin.framesForwardKinematics(self._model, self._getter_data, self._q)
+        return np.array(self._getter_data.oMf[self._flange_id].homogeneous, dtype=np.float64)
+
+    def reset(self, q: NDArray[np.float64]) -> None:
+        """Place the arm at rest at ``q`` (7,), rad; the patient is anchored there (time 0)."""
+        self._q[:] = check_joint_positions(q, self.model, what="reset posture")
+        self._dq[:] = 0.0
+        self._ddq[:] = 0.0
+        self._tau_motor[:] = 0.0
+        self._tau_net[:] = 0.0
+        self._place_patient()
+
+    def start_session(self) -> None:
+        """A new repetition: the patient draws its variation, anchored at the current hand."""
+        self._session_step = 0
+        if self.patient is not None:
+            self.patient.start_session(self._flange_position())
+            self._refresh_slow_torques()
+
+    def _place_patient(self) -> None:
+        self._session_step = 0
+        if self.patient is not None:
+            self.patient.place(self._flange_position())
+        self._refresh_slow_torques()
+
+    def _flange_position(self) -> NDArray[np.float64]:
+        return self.flange_pose()[:3, 3]
+
+    def _refresh_slow_torques(self) -> None:
+        """Sample the servo's gravity feed-forward and the patient's force, then hold them."""
+        if self.config.servo_enabled:
+            np.copyto(
+                self._feedforward,
+                pin.computeGeneralizedGravity(self._servo_model, self._servo_data, self._q),
+            )
+        if self.patient is None:
+            return
+        jacobian = pin.computeFrameJacobian(
+            self._model, self._data, self._q, self._flange_id, pin.LOCAL_WORLD_ALIGNED
+        )
+        linear = jacobian[:3]
+        linear.dot(self._dq, out=self._flange_velocity)
+        position = self._data.oMf[self._flange_id].translation
+        self.patient.force(self._session_step, position, self._flange_velocity, self._patient_force)
+        self._patient_force.dot(linear, out=self._tau_ext)
+
+    def _enforce_limits(self) -> None:
+        """Redo the position update with clamped speeds; stop joints at their range limits."""
+        h = self.physics_dt
+        q, dq = self._q, self._dq
+        unclamped = dq.copy()
+        np.clip(dq, -self.model.velocity_max, self.model.velocity_max, out=dq)
+        q -= h * (unclamped - dq)
+        above = q > self.model.position_max
+        below = q < self.model.position_min
+        q[above] = self.model.position_max[above]
+        q[below] = self.model.position_min[below]
+        dq[above | below] = 0.0
+
+    def _servo_gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """kp, kd per joint from the bandwidth on the ``rehab`` posture's inertia, or as given."""
+        cfg = self.config
+        inertia = np.diag(_mass_matrix(self._model, self.model.homes["rehab"]))
+        omega = 2.0 * np.pi * cfg.bandwidth_hz
+        if cfg.stiffness is None:
+            kp = inertia * omega**2
+        else:
+            kp = np.asarray(cfg.stiffness, dtype=np.float64)
+        if cfg.damping is None:
+            kd = 2.0 * cfg.damping_ratio * np.sqrt(kp * inertia)
+        else:
+            kd = np.asarray(cfg.damping, dtype=np.float64)
+        kp.setflags(write=False)
+        kd.setflags(write=False)
+        return kp, kd
+
+    def _check_stability(self) -> None:
+        """Reject gains that the semi-implicit Euler step cannot integrate stably."""
+        cfg = self.config
+        h = cfg.physics_dt
+        kp = self.stiffness if cfg.servo_enabled else np.zeros(self.model.dof)
+        kd = self.damping if cfg.servo_enabled else np.zeros(self.model.dof)
+        # Friction is damping too; the smooth Coulomb law has slope fc / v_c at rest.
+        kd_total = kd + self._viscous + self._coulomb / cfg.coulomb_velocity
+        rng = np.random.default_rng(0)
+        random_postures = rng.uniform(
+            self.model.position_min, self.model.position_max, (_STABILITY_POSTURES, self.model.dof)
+        )
+        postures = [*self.model.homes.values(), *random_postures]
+        matrices = [_mass_matrix(self._model, posture) for posture in postures]
+        inertia = np.min([np.diag(m) for m in matrices], axis=0)
+        for name, m, p, d, d_servo in zip(
+            self.model.joint_names, inertia, kp, kd_total, kd, strict=True
+        ):
+            stiffness_term, damping_term = h * h * p / m, 2.0 * h * d / m
+            if stiffness_term + damping_term >= _STABILITY_MARGIN:
+                culprit = (
+                    f"kd = {d_servo:.6g} N m s/rad (with friction {d:.6g})"
+                    if damping_term >= stiffness_term
+                    else f"kp = {p:.6g} N m/rad"
+                )
+                raise UnstableServoError(
+                    f"joint {name}: {culprit} is too high for physics_dt = {h} s: "
+                    f"h^2 kp/m + 2 h kd/m = {stiffness_term + damping_term:.3f} must stay below "
+                    f"{_STABILITY_MARGIN} (semi-implicit Euler is unstable at 4), "
+                    f"m = {m:.4g} kg m^2"
+                )
+        for posture, mass in zip(postures, matrices, strict=True):
+            radius = _closed_loop_spectral_radius(mass, kp, kd_total, h)
+            if radius >= 1.0:
+                raise UnstableServoError(
+                    f"the coupled closed loop is unstable at q = {np.round(posture, 3).tolist()} "
+                    f"with physics_dt = {h} s: spectral radius {radius:.6f} >= 1"
+                )
+
+
+def _joint_values(
+    values: tuple[float, ...] | None, default: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    if values is None:
+        return np.array(default, dtype=np.float64)
+    return np.asarray(values, dtype=np.float64)
+
+
+def _mass_matrix(model: pin.Model, q: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Joint-space inertia M(q) + armature, symmetric, shape (7, 7) [kg m^2]."""
+    upper = pin.crba(model, model.createData(), np.asarray(q, dtype=np.float64))
+    return np.asarray(np.triu(upper) + np.triu(upper, 1).T)
+
+
+def _closed_loop_spectral_radius(
+    mass: NDArray[np.float64], kp: NDArray[np.float64], kd: NDArray[np.float64], h: float
+) -> float:
+    """Spectral radius of one semi-implicit Euler step of ``M ddq = -kp q - kd dq``."""
+    dof = len(kp)
+    inverse = np.linalg.inv(mass)
+    stiffness = inverse @ np.diag(kp)
+    damping = inverse @ np.diag(kd)
+    identity = np.eye(dof)
+    velocity_row = np.hstack([-h * stiffness, identity - h * damping])
+    position_row = np.hstack([identity, np.zeros((dof, dof))]) + h * velocity_row
+    step = np.vstack([position_row, velocity_row])
+    return float(np.max(np.abs(np.linalg.eigvals(step))))
+
+
+def _servo_gravity_model(model: RobotModel, config: PhysicsConfig) -> pin.Model:
+    """The servo's own model for gravity compensation: link masses and COMs deliberately off."""
+    servo_model = pinocchio_model(model)
+    servo_model.gravity.linear = np.array(config.gravity, dtype=np.float64)
+    offset = np.asarray(config.com_error, dtype=np.float64)
+    for index in range(1, servo_model.njoints):
+        inertia = servo_model.inertias[index]
+        servo_model.inertias[index] = pin.Inertia(
+            inertia.mass * (1.0 + config.mass_error),
+            inertia.lever + offset,
+            inertia.inertia,
+        )
+    return servo_model

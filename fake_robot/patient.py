@@ -1,0 +1,466 @@
+"""A patient's arm holding the handle: the force it puts on the flange.
+
+The model (numbers and sources in :class:`PatientConfig`; the notes are
+``/work/shared/reference/iiwa7-model.md`` section 6):
+
+* **Passive arm mass** ``arm_mass`` at the flange (6.1). It is data here: the arm adds it to its
+  own dynamics (see :mod:`fake_robot.dynamics`), so :meth:`Patient.force` leaves it out.
+* **Muscle tone**: an isotropic Cartesian spring-damper pulling the hand toward a resting position
+  (6.2). The resting position is the hand position at :meth:`Patient.start_session` plus
+  ``rest_offset`` plus a per-session jitter. The stiffness drifts across iterations as a bounded
+  random walk in log space, one step per session; damping is ``damping_per_stiffness * K``.
+* **Spasticity** (6.3): a velocity-dependent stretch reflex of the elbow flexors, seen at the hand
+  as a force pulling toward the shoulder while the hand moves away from it (stretch speed
+  ``r_dot`` above a threshold): ``B_r (r_dot - v_th) + K_r (r - r_th(r_dot))+`` with a threshold
+  length that falls as the stretch gets faster, ``r_th = r_0 + lambda_0 - mu r_dot``, plus a
+  "catch": a half-sine force bump once per stretch when ``r_dot`` first crosses ``v_th``.
+* **Tremor** (6.4): a sinusoidal force at a per-session frequency in the configured band, along a
+  random per-session direction, with a slowly varying amplitude.
+* **Random interaction forces**: white noise through a 2nd-order low-pass filter, per axis.
+
+Everything random comes from ``numpy.random.default_rng(seed)``: the same seed gives the same
+sequence of sessions, and each session differs from the one before. The time-dependent parts are
+generated per session in blocks, so the per-step cost is one row look-up and a few vector ops.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from types import MappingProxyType
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy import signal
+
+__all__ = [
+    "PATIENT_PRESETS",
+    "Patient",
+    "PatientConfig",
+    "UnknownPatientError",
+    "patient_preset",
+]
+
+_BLOCK = 4096
+"""Physics steps of time-dependent force generated at once."""
+
+Vector3 = tuple[float, float, float]
+
+
+class UnknownPatientError(ValueError):
+    """The patient preset name is not one of :data:`PATIENT_PRESETS`."""
+
+
+@dataclass(frozen=True)
+class PatientConfig:
+    """Parameters of the patient model; every field is checked on construction.
+
+    Attributes
+    ----------
+    arm_mass : float
+        Passive arm load carried by the handle [kg]. Winter's segment table: whole arm 0.050 of body
+        mass, 3.75 kg at 75 kg; forearm strapped with the shoulder carrying the upper arm about
+        1.5-2.5 kg [assumption] (6.1).
+    stiffness : float
+        Mean Cartesian muscle-tone stiffness [N/m]. Relaxed hand stiffness is of order
+        100-1000 N/m (Tee et al. 2004, from memory, unverified; 6.2); stroke raises it with the
+        Modified Ashworth Scale (McCrea et al. 2003).
+    damping_per_stiffness : float
+        Damping divided by stiffness [s]: B = 0.05 K (Franklin et al. 2008 two-link model, 6.2).
+    stiffness_drift : float
+        Standard deviation of the per-session log-stiffness step [-]; the stiffness stays within
+        [0.5, 2] times ``stiffness`` [assumption].
+    rest_offset : tuple of 3 float
+        Resting hand position minus the hand position at session start, base frame [m]
+        [assumption]: a stroke arm sags toward the body and down (flexor synergy).
+    rest_jitter : float
+        Per-session, per-axis standard deviation of the resting position [m] [assumption].
+    shoulder_offset : tuple of 3 float
+        Shoulder minus hand position at session start, base frame [m] [assumption]: the patient
+        sits on the +x side facing the robot, right arm, hand 0.38 m from the shoulder.
+    spastic_velocity : float
+        Stretch speed above which the reflex acts [m/s]; 0 disables spasticity. Elbow stretches
+        of 15-150 deg/s were studied (McPherson et al. 2019); 100 deg/s on a 0.3 m forearm is
+        0.5 m/s at the hand (6.3).
+    spastic_damping : float
+        Reflex damping B_r above the threshold speed [N s/m] [assumption, swept so that the
+        resistance at 0.5 m/s is 5-15 N at the hand as in 6.3].
+    spastic_stiffness : float
+        Reflex stiffness K_r beyond the threshold length [N/m] [assumption].
+    spastic_threshold : float
+        lambda_0, threshold stretch at zero speed [m] [assumption].
+    spastic_threshold_slope : float
+        mu, how much the threshold falls per m/s of stretch speed [s] [assumption].
+    catch_force : float
+        Peak of the catch bump [N] [assumption]; Park et al. 2012 model a catch for MAS 1-3.
+    catch_duration : float
+        Length of the catch bump [s]: 50-150 ms (6.3).
+    tremor_force : float
+        Mean tremor force amplitude [N]: 1-10 N at the hand for 2-5 mm of tremor [derived] (6.4).
+    tremor_band : tuple of 2 float
+        Band the per-session tremor frequency is drawn from [Hz]: physiological 8-12 Hz,
+        essential 4-12 Hz, parkinsonian 3-8 Hz (6.4).
+    interaction_force : float
+        Standard deviation of the random interaction force per axis [N] [assumption].
+    interaction_cutoff : float
+        Cut-off of the interaction-force low-pass filter [Hz] [assumption: voluntary force
+        changes are slower than 2 Hz].
+    """
+
+    arm_mass: float = 0.0
+    stiffness: float = 0.0
+    damping_per_stiffness: float = 0.05
+    stiffness_drift: float = 0.0
+    rest_offset: Vector3 = (0.0, 0.0, 0.0)
+    rest_jitter: float = 0.0
+    shoulder_offset: Vector3 = (0.30, -0.20, 0.12)
+    spastic_velocity: float = 0.0
+    spastic_damping: float = 0.0
+    spastic_stiffness: float = 0.0
+    spastic_threshold: float = 0.0
+    spastic_threshold_slope: float = 0.0
+    catch_force: float = 0.0
+    catch_duration: float = 0.1
+    tremor_force: float = 0.0
+    tremor_band: tuple[float, float] = (8.0, 12.0)
+    interaction_force: float = 0.0
+    interaction_cutoff: float = 1.5
+
+    def __post_init__(self) -> None:
+        for field in fields(self):
+            value = getattr(self, field.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"patient {field.name} must be finite, got {value!r}")
+        non_negative = (
+            "arm_mass",
+            "stiffness",
+            "damping_per_stiffness",
+            "stiffness_drift",
+            "rest_jitter",
+            "spastic_velocity",
+            "spastic_damping",
+            "spastic_stiffness",
+            "spastic_threshold",
+            "spastic_threshold_slope",
+            "catch_force",
+            "tremor_force",
+            "interaction_force",
+        )
+        for name in non_negative:
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"patient {name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.catch_duration > 0.0:
+            raise ValueError(f"patient catch_duration must be > 0 s, got {self.catch_duration!r}")
+        if not self.interaction_cutoff > 0.0:
+            raise ValueError(
+                f"patient interaction_cutoff must be > 0 Hz, got {self.interaction_cutoff!r}"
+            )
+        low, high = self.tremor_band
+        if not 0.0 < low <= high:
+            raise ValueError(f"patient tremor_band must be 0 < low <= high, got {self.tremor_band}")
+        if math.hypot(*self.shoulder_offset) == 0.0 and self.spastic_velocity > 0.0:
+            raise ValueError("patient shoulder_offset must not be zero when spasticity is on")
+
+
+PATIENT_PRESETS: Mapping[str, PatientConfig] = MappingProxyType(
+    {
+        "none": PatientConfig(),
+        "healthy": PatientConfig(
+            arm_mass=2.0,
+            stiffness=150.0,
+            stiffness_drift=0.03,
+            rest_jitter=0.003,
+            tremor_force=0.3,
+            tremor_band=(8.0, 12.0),
+            interaction_force=1.0,
+        ),
+        "stroke-mild": PatientConfig(
+            arm_mass=3.0,
+            stiffness=300.0,
+            stiffness_drift=0.05,
+            rest_offset=(-0.02, 0.0, -0.03),
+            rest_jitter=0.005,
+            spastic_velocity=0.15,
+            spastic_damping=20.0,
+            spastic_stiffness=100.0,
+            spastic_threshold=0.05,
+            spastic_threshold_slope=0.1,
+            catch_force=3.0,
+            tremor_force=1.0,
+            tremor_band=(4.0, 12.0),
+            interaction_force=2.0,
+        ),
+        "stroke-spastic": PatientConfig(
+            arm_mass=3.5,
+            stiffness=600.0,
+            stiffness_drift=0.08,
+            rest_offset=(-0.04, 0.0, -0.04),
+            rest_jitter=0.008,
+            spastic_velocity=0.05,
+            spastic_damping=40.0,
+            spastic_stiffness=300.0,
+            spastic_threshold=0.02,
+            spastic_threshold_slope=0.1,
+            catch_force=8.0,
+            tremor_force=2.0,
+            tremor_band=(4.0, 8.0),
+            interaction_force=3.0,
+        ),
+    }
+)
+"""Named patients: ``none``, ``healthy``, ``stroke-mild``, ``stroke-spastic``."""
+
+
+def patient_preset(name: str) -> PatientConfig:
+    """Return the preset configuration called ``name``.
+
+    Raises
+    ------
+    UnknownPatientError
+        If ``name`` is not a key of :data:`PATIENT_PRESETS`.
+    """
+    try:
+        return PATIENT_PRESETS[name]
+    except KeyError:
+        known = ", ".join(PATIENT_PRESETS)
+        raise UnknownPatientError(f"unknown patient {name!r}; known: {known}") from None
+
+
+class Patient:
+    """The seeded patient model; one :meth:`start_session` per training repetition.
+
+    Parameters
+    ----------
+    config : PatientConfig
+        Model parameters, e.g. ``patient_preset("stroke-mild")``.
+    seed : int
+        Seed of ``numpy.random.default_rng``.
+    dt : float
+        Time between :meth:`force` samples [s] (the physics step).
+
+    Notes
+    -----
+    Call :meth:`force` once per sample, in time order: the catch of the spastic reflex has state.
+    A new patient is in session 0 (nominal stiffness, its own draws) anchored at the origin;
+    :meth:`place` anchors it at the hand without drawing anything new.
+    """
+
+    def __init__(self, config: PatientConfig, seed: int = 0, dt: float = 1e-3) -> None:
+        if not dt > 0.0:
+            raise ValueError(f"patient dt must be > 0 s, got {dt!r}")
+        self.config = config
+        self.seed = seed
+        self.dt = dt
+        self.sessions = 0
+        """Number of sessions started with :meth:`start_session`."""
+        self.stiffness = config.stiffness
+        """This session's stiffness [N/m]."""
+        self.rest_position = np.zeros(3)
+        """This session's resting hand position, base frame [m]."""
+        self.tremor_frequency = 0.0
+        """This session's tremor frequency [Hz]."""
+        self._rng = np.random.default_rng(seed)
+        self._log_stiffness_ratio = 0.0
+        self._rest_jitter = np.zeros(3)
+        self._tremor_direction = np.zeros(3)
+        self._tremor_phase = 0.0
+        self._noise_seed = 0
+        self._spastic = config.spastic_velocity > 0.0
+        cutoff = min(config.interaction_cutoff, 0.45 / dt)
+        self._filter_b, self._filter_a = signal.butter(2, cutoff, fs=1.0 / dt)
+        impulse = signal.lfilter(self._filter_b, self._filter_a, np.eye(1, 8192)[0])
+        self._unit_noise_gain = 1.0 / math.sqrt(float(np.sum(impulse**2)))
+        self._noise_rng = np.random.default_rng(0)
+        self._filter_state = np.zeros((2, 3))
+        self._envelope_state = np.zeros(2)
+        self._shoulder = np.zeros(3)
+        self._stretch_at_start = 0.0
+        self._constant = np.zeros(3)
+        self._series = np.zeros((0, 3))
+        self._series_start = 0
+        self._catch_start = -1
+        self._catch_armed = True
+        self._scratch = np.zeros(3)
+        self._draw_variation(walk=False)
+        self.place(np.zeros(3))
+
+    def start_session(self, hand_position: ArrayLike) -> None:
+        """Begin a new repetition with the hand at ``hand_position`` (3,), base frame [m].
+
+        Draws this session's variation (the next stiffness of the random walk, the resting
+        position jitter, the tremor frequency, phase and direction, new noise), then
+        :meth:`place`.
+        """
+        self.sessions += 1
+        self._draw_variation(walk=True)
+        self.place(hand_position)
+
+    def place(self, hand_position: ArrayLike) -> None:
+        """Anchor this session's patient at ``hand_position`` (3,), base frame [m]; time 0.
+
+        The resting position and the shoulder move with the hand; nothing new is drawn, so
+        placing twice at the same position gives the same forces.
+        """
+        hand = np.asarray(hand_position, dtype=np.float64)
+        config = self.config
+        self.rest_position = hand + np.asarray(config.rest_offset) + self._rest_jitter
+        self._constant = self.stiffness * self.rest_position
+        self._shoulder = hand + np.asarray(config.shoulder_offset)
+        self._stretch_at_start = float(np.linalg.norm(hand - self._shoulder))
+        self._noise_rng = np.random.default_rng(self._noise_seed)
+        self._filter_state = np.zeros((2, 3))
+        self._envelope_state = np.zeros(2)
+        self._series = np.zeros((0, 3))
+        self._series_start = 0
+        self._catch_start = -1
+        self._catch_armed = True
+
+    def force(
+        self,
+        step: int,
+        position: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        out: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """Write the patient's force on the flange at session step ``step`` into ``out``.
+
+        Parameters
+        ----------
+        step : int
+            Samples since :meth:`place` or :meth:`start_session` (time ``step * dt``), >= 0.
+        position : ndarray, shape (3,)
+            Flange (hand) position, base frame [m].
+        velocity : ndarray, shape (3,)
+            Flange linear velocity, base frame [m/s].
+        out : ndarray, shape (3,)
+            Receives the force [N], base frame, without the passive arm weight.
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            ``out``.
+        """
+        row = step - self._series_start
+        if not 0 <= row < len(self._series):
+            self._advance(step)
+            row = step - self._series_start
+        scratch = self._scratch
+        # K (rest - p) - B v with B = c K, the K rest term precomputed in the series.
+        np.multiply(velocity, self.config.damping_per_stiffness, out=scratch)
+        np.add(scratch, position, out=scratch)
+        np.multiply(scratch, self.stiffness, out=scratch)
+        np.subtract(self._series[row], scratch, out=out)
+        if self._spastic:
+            self._add_spastic_force(step, position, velocity, out)
+        return out
+
+    def wrench(self, t: float, position: ArrayLike, velocity: ArrayLike) -> NDArray[np.float64]:
+        """The patient's wrench on the flange at session time ``t`` [s], shape (6,).
+
+        Force [N] (as :meth:`force`, without the arm weight) then moment [N m] (zero: the hand
+        holds the handle at the flange origin). ``t`` is rounded to the nearest sample.
+        """
+        result = np.zeros(6)
+        self.force(
+            round(t / self.dt),
+            np.asarray(position, dtype=np.float64),
+            np.asarray(velocity, dtype=np.float64),
+            result[:3],
+        )
+        return result
+
+    def _draw_variation(self, *, walk: bool) -> None:
+        config = self.config
+        rng = self._rng
+        if walk:
+            step = config.stiffness_drift * rng.standard_normal()
+            self._log_stiffness_ratio = float(
+                np.clip(self._log_stiffness_ratio + step, math.log(0.5), math.log(2.0))
+            )
+        self.stiffness = config.stiffness * math.exp(self._log_stiffness_ratio)
+        self._rest_jitter = config.rest_jitter * rng.standard_normal(3)
+        low, high = config.tremor_band
+        self.tremor_frequency = float(rng.uniform(low, high))
+        direction = rng.standard_normal(3)
+        self._tremor_direction = direction / np.linalg.norm(direction)
+        self._tremor_phase = float(rng.uniform(0.0, 2.0 * math.pi))
+        self._noise_seed = int(rng.integers(2**63))
+
+    def _advance(self, step: int) -> None:
+        """Generate blocks of the time-dependent force until one holds ``step``."""
+        if step < self._series_start:
+            raise ValueError(
+                f"patient samples must come in time order: step {step} is before "
+                f"step {self._series_start}"
+            )
+        while step >= self._series_start + len(self._series):
+            self._series_start += len(self._series)
+            self._series = self._block(self._series_start)
+
+    def _block(self, start: int) -> NDArray[np.float64]:
+        """The time-dependent force of samples ``start .. start + _BLOCK``, shape (_BLOCK, 3)."""
+        config = self.config
+        noise = self._noise_rng.standard_normal((_BLOCK, 4))
+        interaction, self._filter_state = signal.lfilter(
+            self._filter_b, self._filter_a, noise[:, :3], axis=0, zi=self._filter_state
+        )
+        # Tremor envelope: the same low-pass on a fourth noise channel, 30 % standard deviation.
+        envelope, self._envelope_state = signal.lfilter(
+            self._filter_b, self._filter_a, noise[:, 3], zi=self._envelope_state
+        )
+        amplitude = config.tremor_force * np.maximum(
+            0.0, 1.0 + 0.3 * self._unit_noise_gain * envelope
+        )
+        t = (start + np.arange(_BLOCK)) * self.dt
+        tremor = amplitude * np.sin(2.0 * math.pi * self.tremor_frequency * t + self._tremor_phase)
+        block = self._constant + (config.interaction_force * self._unit_noise_gain) * interaction
+        block += tremor[:, None] * self._tremor_direction
+        return np.asarray(block, dtype=np.float64)
+
+    def _add_spastic_force(
+        self,
+        step: int,
+        position: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        out: NDArray[np.float64],
+    ) -> None:
+        config = self.config
+        px, py, pz = position.tolist()
+        sx, sy, sz = self._shoulder.tolist()
+        ux, uy, uz = px - sx, py - sy, pz - sz
+        length = math.sqrt(ux * ux + uy * uy + uz * uz)
+        if length == 0.0:
+            return
+        vx, vy, vz = velocity.tolist()
+        stretch_speed = (ux * vx + uy * vy + uz * vz) / length
+        threshold = config.spastic_velocity
+        magnitude = 0.0
+        if stretch_speed > threshold:
+            threshold_length = (
+                self._stretch_at_start
+                + config.spastic_threshold
+                - config.spastic_threshold_slope * stretch_speed
+            )
+            magnitude = config.spastic_damping * (stretch_speed - threshold) + (
+                config.spastic_stiffness * max(0.0, length - threshold_length)
+            )
+            if self._catch_armed:
+                self._catch_armed = False
+                self._catch_start = step
+        elif stretch_speed < 0.0:
+            self._catch_armed = True
+        if self._catch_start >= 0:
+            elapsed = (step - self._catch_start) * self.dt
+            if elapsed < config.catch_duration:
+                magnitude += config.catch_force * math.sin(
+                    math.pi * elapsed / config.catch_duration
+                )
+            else:
+                self._catch_start = -1
+        if magnitude != 0.0:
+            scale = magnitude / length
+            out[0] -= scale * ux
+            out[1] -= scale * uy
+            out[2] -= scale * uz
