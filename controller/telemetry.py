@@ -1,0 +1,591 @@
+"""Live session telemetry in Rerun: joint angles, tracking errors, iteration metrics, the arm.
+
+DESIGN section 7. The control loop calls :meth:`Telemetry.tick` once per period; that call only
+copies two 7-vectors into a bounded in-memory queue (a full queue drops the sample and counts it
+in :attr:`Telemetry.drops`), so telemetry never blocks the loop. A background thread wakes every
+``flush_period`` seconds, takes everything queued and sends it to Rerun column-wise
+(``send_columns``): one call per entity for the whole batch, which is a whole iteration when the
+loop runs faster than real time.
+
+What is logged (entity paths; ``<joint>`` is ``A1`` ... ``A7``):
+
+``joints/<joint>/desired``, ``joints/<joint>/measured``, ``joints/<joint>/error``
+    Scalars in rad on the ``tick`` (sample count since the session started) and ``time``
+    (the caller's ``t``, s) timelines; error = desired - measured, as in the paper.
+``arm/iiwa7_r800/...``, ``arm/tf_static``
+    The robot from its URDF (Rerun's URDF support, ``rerun.urdf.UrdfTree``), static.
+``arm/joints/<joint>``
+    Each joint's transform at the measured angle, per tick, so the 3D view moves with the robot.
+``metrics/<metric>/<joint>``
+    Per-iteration metrics (e.g. ``max_error_rate``, ``max_abs_error_rad``) on the ``iteration``
+    timeline, and at the tick where the iteration ended.
+``events``
+    Text log of :meth:`Telemetry.event` (``safety.abort reason=...``).
+
+A default blueprint lays these out: the arm, one angle plot per joint (desired and measured),
+all tracking errors, the metrics, and the event log.
+
+Modes (``TelemetryConfig.mode``): ``off``; ``spawn`` a local native viewer; ``connect`` to a
+viewer's gRPC URL; ``serve`` a gRPC server on ``bind:grpc_port`` plus Rerun's web viewer on
+``web_port``, so a browser on the lab network can watch (:attr:`Telemetry.viewer_url`); ``save``
+to an ``.rrd`` file. ``path`` also adds a file to the other modes; an existing folder gets
+``<recording_id>.rrd``.
+
+Rerun's usage analytics are switched off before the SDK starts: rerun-sdk 0.41 documents one
+opt-out, ``rerun analytics disable``, which writes ``analytics_enabled: false`` into
+``$XDG_CONFIG_HOME/rerun/analytics.json`` (no environment variable turns it off; ``CI`` set also
+disables it). :meth:`Telemetry.start` runs that command from the wheel before importing Rerun.
+The web viewer page in a browser has no such switch in 0.41 (docs/observability.md).
+
+A telemetry failure never stops the daemon: if start-up fails (port in use, viewer missing) the
+error is logged (``telemetry.start_failed``) and the session runs without telemetry; a failing
+write is logged once (``telemetry.write_failed``) and retried with the next batch.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import socket
+import subprocess
+import threading
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+from urllib.parse import quote
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controller.log import get_logger
+from kstpy.models import RobotModel
+
+if TYPE_CHECKING:
+    import rerun as rr
+    from rerun.urdf import UrdfJoint
+
+__all__ = ["MODES", "Telemetry", "TelemetryConfig", "TelemetryConfigError"]
+
+log = get_logger("controller.telemetry")
+
+MODES: tuple[str, ...] = ("off", "spawn", "connect", "serve", "save")
+"""Values of :attr:`TelemetryConfig.mode`."""
+
+_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
+_WILDCARD_BINDS = ("0.0.0.0", "::", "")
+_analytics_disabled_for: set[tuple[str | None, str | None]] = set()
+_web_viewer_ports: set[int] = set()
+
+
+class TelemetryConfigError(ValueError):
+    """A :class:`TelemetryConfig` value cannot be used."""
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    """Where the session's telemetry goes.
+
+    Attributes
+    ----------
+    mode : str
+        One of :data:`MODES`.
+    url : str or None
+        ``connect``: the viewer's gRPC URL, e.g. ``rerun+http://10.0.0.5:9876/proxy``; ``None``
+        means a viewer on this machine at ``grpc_port``.
+    path : Path or None
+        ``.rrd`` file (required for ``save``; optional extra sink otherwise). An existing folder
+        gets ``<recording_id>.rrd``.
+    web_port : int
+        ``serve``: HTTP port of the web viewer (always on every interface: Rerun 0.41 has no
+        bind option for it; it serves only the viewer's static files).
+    grpc_port : int
+        ``serve``: port of the gRPC server the viewers read from; ``spawn``: the viewer's port.
+    bind : str
+        ``serve``: address the gRPC server listens on; ``0.0.0.0`` for the lab network.
+    queue_size : int
+        Items (ticks, iterations, events) held for the background thread; more are dropped.
+    flush_period : float
+        s between two batches sent to Rerun (the live view's latency).
+    """
+
+    mode: str = "off"
+    url: str | None = None
+    path: Path | None = None
+    web_port: int = 9090
+    grpc_port: int = 9876
+    bind: str = "127.0.0.1"
+    queue_size: int = 8192
+    flush_period: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise TelemetryConfigError(f"mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if self.mode == "save" and self.path is None:
+            raise TelemetryConfigError("mode 'save' needs a path")
+        for name in ("web_port", "grpc_port"):
+            port = getattr(self, name)
+            if not 1 <= port <= 65535:
+                raise TelemetryConfigError(f"{name} {port}: expected 1 ... 65535")
+        if self.queue_size < 1:
+            raise TelemetryConfigError(f"queue_size {self.queue_size}: expected at least 1")
+        if not 0 < self.flush_period <= 10:
+            raise TelemetryConfigError(f"flush_period {self.flush_period}: expected 0 < s <= 10")
+
+
+class Telemetry:
+    """One session's live telemetry: a Rerun recording fed from a bounded queue.
+
+    Parameters
+    ----------
+    config : TelemetryConfig
+        Mode and addresses.
+    model : RobotModel
+        The robot (joint names, URDF), e.g. ``kstpy.models.load_model()``.
+    recording_id : str
+        Identifies the recording in the viewer and names the file in a ``path`` folder.
+    application_id : str
+        Rerun application id; recordings of one application share a blueprint.
+
+    Notes
+    -----
+    :meth:`tick`, :meth:`iteration` and :meth:`event` may be called from one producer thread
+    (the control loop) while the background thread sends; before :meth:`start` and after
+    :meth:`close` they do nothing.
+    """
+
+    def __init__(
+        self,
+        config: TelemetryConfig,
+        *,
+        model: RobotModel,
+        recording_id: str,
+        application_id: str = "kst-rehab",
+    ) -> None:
+        self.config = config
+        self.model = model
+        self.recording_id = recording_id
+        self.application_id = application_id
+        self._dof = model.dof
+        self._queue: deque[tuple[Any, ...]] | None = None
+        self._drops = 0
+        self._ticks = 0
+        self._last_t = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._recording: rr.RecordingStream | None = None
+        self._urdf_joints: list[UrdfJoint | None] = []
+        self._viewer_url: str | None = None
+        self._recording_path: Path | None = None
+        self._write_failing = False
+
+    # --- the producer side: called from the control loop ---------------------------------
+
+    def tick(self, k: int, i: int, q_desired: ArrayLike, q_measured: ArrayLike, t: float) -> None:
+        """Queue one control period's sample; never blocks.
+
+        Parameters
+        ----------
+        k : int
+            Iteration number.
+        i : int
+            Sample index within the iteration.
+        q_desired, q_measured : array_like, shape (7,), rad
+            Desired and measured joint angles (copied).
+        t : float, s
+            The sample's time on the caller's clock; the ``time`` timeline shows it as given, so
+            it should grow over the session (e.g. seconds since the daemon started).
+
+        Raises
+        ------
+        ValueError
+            If an angle vector does not have one value per joint.
+        """
+        queue = self._queue
+        if queue is None:
+            return
+        desired = np.array(q_desired, dtype=np.float64)
+        measured = np.array(q_measured, dtype=np.float64)
+        if desired.shape != (self._dof,) or measured.shape != (self._dof,):
+            raise ValueError(
+                f"tick: expected angles of shape ({self._dof},), got {desired.shape} and "
+                f"{measured.shape}"
+            )
+        seq = self._ticks
+        self._ticks = seq + 1
+        self._last_t = t
+        self._put(queue, ("tick", seq, k, i, t, desired, measured))
+
+    def iteration(self, k: int, metrics: Mapping[str, Sequence[float]]) -> None:
+        """Queue the metrics of a finished iteration; never blocks.
+
+        Parameters
+        ----------
+        k : int
+            Iteration number (the ``iteration`` timeline).
+        metrics : Mapping[str, Sequence[float]]
+            Metric name to one value per joint, e.g. ``IterationMetrics.to_dict()``:
+            ``{"max_error_rate": [...7], "max_abs_error_rad": [...7]}``.
+        """
+        queue = self._queue
+        if queue is None:
+            return
+        values = {name: np.array(v, dtype=np.float64).ravel() for name, v in metrics.items()}
+        self._put(queue, ("iteration", max(self._ticks - 1, 0), self._last_t, k, values))
+
+    def event(self, name: str, /, level: str = "info", **fields: object) -> None:
+        """Queue a text event (``safety.abort``, ``run.finished``) for the viewer's log.
+
+        Parameters
+        ----------
+        name : str
+            Event name, as in the structured logs.
+        level : str
+            ``debug``, ``info``, ``warning`` or ``error``.
+        **fields
+            Shown as ``key=value`` after the name.
+        """
+        queue = self._queue
+        if queue is None:
+            return
+        self._put(queue, ("event", max(self._ticks - 1, 0), self._last_t, name, level, fields))
+
+    @property
+    def drops(self) -> int:
+        """Items dropped because the queue was full."""
+        return self._drops
+
+    @property
+    def active(self) -> bool:
+        """Whether a recording is open (started, not off, not failed, not closed)."""
+        return self._queue is not None
+
+    @property
+    def viewer_url(self) -> str | None:
+        """Where to watch: the web viewer URL (``serve``), the gRPC URL (``spawn``, ``connect``)."""
+        return self._viewer_url
+
+    @property
+    def recording_path(self) -> Path | None:
+        """The ``.rrd`` file being written, if any; complete after :meth:`close`."""
+        return self._recording_path
+
+    def _put(self, queue: deque[tuple[Any, ...]], item: tuple[Any, ...]) -> None:
+        # Only the consumer removes items, so the length can only shrink under us: the queue
+        # never grows past its bound and no lock is needed.
+        if len(queue) >= self.config.queue_size:
+            self._drops += 1
+            return
+        queue.append(item)
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Open the recording and its sinks, log the arm, start the background thread.
+
+        Does nothing for mode ``off`` or when already started. A failure is logged
+        (``telemetry.start_failed``) and leaves telemetry off; it is not raised.
+        """
+        if self.config.mode == "off" or self._recording is not None:
+            return
+        try:
+            self._open()
+        except Exception as exc:
+            log.error("telemetry.start_failed", mode=self.config.mode, error=str(exc))
+            self._shut_recording()
+            return
+        self._queue = deque()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
+        self._thread.start()
+        log.info(
+            "telemetry.started",
+            mode=self.config.mode,
+            recording_id=self.recording_id,
+            viewer_url=self._viewer_url,
+            path=str(self._recording_path) if self._recording_path else None,
+        )
+
+    def close(self) -> None:
+        """Send what is queued, stop the thread and close the sinks (the ``.rrd`` is complete)."""
+        self._queue = None
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+        if self._recording is not None:
+            self._shut_recording()
+            log.info("telemetry.closed", ticks=self._ticks, drops=self._drops)
+
+    def __enter__(self) -> Telemetry:
+        self.start()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def _open(self) -> None:
+        _disable_rerun_analytics()
+        import rerun as rr
+
+        config = self.config
+        recording = rr.RecordingStream(
+            self.application_id, recording_id=self.recording_id, send_properties=True
+        )
+        self._recording = recording
+        sinks: list[Any] = []
+        if config.mode == "connect":
+            url = config.url or f"rerun+http://127.0.0.1:{config.grpc_port}/proxy"
+            sinks.append(rr.GrpcSink(url))
+            self._viewer_url = url
+        elif config.mode == "spawn":
+            rr.spawn(port=config.grpc_port, connect=False, executable_path=str(_rerun_cli()))
+            url = f"rerun+http://127.0.0.1:{config.grpc_port}/proxy"
+            sinks.append(rr.GrpcSink(url))
+            self._viewer_url = url
+        elif config.mode == "serve":
+            # Rerun's gRPC server binds in a thread of its own and only logs a busy port.
+            _check_port_free(config.bind, config.grpc_port)
+            if config.web_port not in _web_viewer_ports:
+                _check_port_free("0.0.0.0", config.web_port)
+            server = rr.GrpcServerSink(
+                bind_ip=config.bind,
+                port=config.grpc_port,
+                # The web viewer page comes from web_port on whatever name the browser used.
+                cors_allow_origin=[f"http://*:{config.web_port}"],
+            )
+            sinks.append(server)
+            self._viewer_url = self._serve_web_viewer()
+        if config.path is not None:
+            path = config.path
+            if path.is_dir():
+                path = path / f"{self.recording_id}.rrd"
+            sinks.append(rr.FileSink(path))
+            self._recording_path = path
+        recording.set_sinks(*sinks, default_blueprint=self._blueprint())
+        self._log_static(recording)
+
+    def _serve_web_viewer(self) -> str:
+        import rerun_bindings
+
+        config = self.config
+        host = socket.gethostname() if config.bind in _WILDCARD_BINDS else config.bind
+        grpc_url = f"rerun+http://{host}:{config.grpc_port}/proxy"
+        if config.web_port not in _web_viewer_ports:
+            # Rerun's web server cannot be stopped and outlives the recording; one per port and
+            # process, reused by later sessions.
+            rerun_bindings.serve_web_viewer(
+                web_port=config.web_port,
+                open_browser=False,
+                connect_to=grpc_url,
+                assets_archive_path=None,
+            )
+            _web_viewer_ports.add(config.web_port)
+        return f"http://{host}:{config.web_port}/?url={quote(grpc_url, safe='')}"
+
+    def _blueprint(self) -> Any:
+        import rerun.blueprint as rrb
+
+        names = self.model.joint_names
+        angles = [
+            rrb.TimeSeriesView(
+                origin=f"/joints/{name}",
+                name=f"{name} angle",
+                contents=[
+                    f"/joints/{name}/desired",
+                    f"/joints/{name}/measured",
+                ],
+            )
+            for name in names
+        ]
+        errors = rrb.TimeSeriesView(
+            origin="/joints", name="tracking error", contents=[f"/joints/{n}/error" for n in names]
+        )
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(
+                    rrb.Spatial3DView(origin="/arm", name="arm (measured)"),
+                    rrb.TextLogView(origin="/events", name="events"),
+                    row_shares=[3, 1],
+                ),
+                rrb.Vertical(
+                    rrb.Tabs(*angles),
+                    errors,
+                    rrb.TimeSeriesView(origin="/metrics", name="iteration metrics"),
+                ),
+                column_shares=[2, 3],
+            ),
+            rrb.TimePanel(timeline="tick"),
+            collapse_panels=True,
+        )
+
+    def _log_static(self, recording: rr.RecordingStream) -> None:
+        import rerun as rr
+        from rerun.urdf import UrdfTree
+
+        tree = UrdfTree.from_file_path(
+            self.model.urdf_path,
+            entity_path_prefix="arm",
+            static_transform_entity_path="arm/tf_static",
+        )
+        tree.log_urdf_to_recording(recording)
+        self._urdf_joints = [tree.get_joint_by_name(name) for name in self.model.joint_names]
+        for name in self.model.joint_names:
+            for series in ("desired", "measured", "error"):
+                recording.log(f"joints/{name}/{series}", rr.SeriesLines(names=series), static=True)
+
+    def _shut_recording(self) -> None:
+        recording, self._recording = self._recording, None
+        if recording is not None:
+            recording.flush(timeout_sec=5.0)
+            recording.disconnect()
+
+    # --- the consumer side: the background thread ------------------------------------------
+
+    def _run(self) -> None:
+        queue = self._queue
+        assert queue is not None
+        while True:
+            stopping = self._stop.wait(self.config.flush_period)
+            batch: list[tuple[Any, ...]] = []
+            while queue:
+                batch.append(queue.popleft())
+            if batch:
+                self._write(batch)
+            if stopping and not queue:
+                return
+
+    def _write(self, batch: list[tuple[Any, ...]]) -> None:
+        try:
+            start = 0
+            for end in range(1, len(batch) + 1):
+                if end == len(batch) or batch[end][0] != batch[start][0]:
+                    self._write_run(batch[start:end])
+                    start = end
+        except Exception as exc:
+            if not self._write_failing:
+                self._write_failing = True
+                log.warning("telemetry.write_failed", error=str(exc), items=len(batch))
+            return
+        if self._write_failing:
+            self._write_failing = False
+            log.info("telemetry.write_recovered")
+
+    def _write_run(self, items: list[tuple[Any, ...]]) -> None:
+        kind = items[0][0]
+        if kind == "tick":
+            self._write_ticks(items)
+        elif kind == "iteration":
+            for item in items:
+                self._write_iteration(*item[1:])
+        else:
+            for item in items:
+                self._write_event(*item[1:])
+
+    def _write_ticks(self, items: list[tuple[Any, ...]]) -> None:
+        import rerun as rr
+
+        recording = self._recording
+        assert recording is not None
+        seq = np.array([item[1] for item in items], dtype=np.int64)
+        t = np.array([item[4] for item in items], dtype=np.float64)
+        desired: NDArray[np.float64] = np.stack([item[5] for item in items])
+        measured: NDArray[np.float64] = np.stack([item[6] for item in items])
+        error = desired - measured
+        indexes = [rr.TimeColumn("tick", sequence=seq), rr.TimeColumn("time", duration=t)]
+        for j, name in enumerate(self.model.joint_names):
+            for series, values in (("desired", desired), ("measured", measured), ("error", error)):
+                recording.send_columns(
+                    f"joints/{name}/{series}",
+                    indexes=indexes,
+                    columns=rr.Scalars.columns(scalars=values[:, j]),
+                )
+            joint = self._urdf_joints[j]
+            if joint is not None:
+                recording.send_columns(
+                    f"arm/joints/{name}",
+                    indexes=indexes,
+                    columns=joint.compute_transform_columns(measured[:, j].tolist(), clamp=False),
+                )
+
+    def _write_iteration(
+        self, seq: int, t: float, k: int, metrics: dict[str, NDArray[np.float64]]
+    ) -> None:
+        import rerun as rr
+
+        recording = self._recording
+        assert recording is not None
+        indexes = [
+            rr.TimeColumn("iteration", sequence=[k]),
+            rr.TimeColumn("tick", sequence=[seq]),
+            rr.TimeColumn("time", duration=[t]),
+        ]
+        names = self.model.joint_names
+        for metric, values in metrics.items():
+            labels = names if len(values) == len(names) else [str(j) for j in range(len(values))]
+            for label, value in zip(labels, values, strict=True):
+                recording.send_columns(
+                    f"metrics/{metric}/{label}",
+                    indexes=indexes,
+                    columns=rr.Scalars.columns(scalars=[value]),
+                )
+
+    def _write_event(
+        self, seq: int, t: float, name: str, level: str, fields: dict[str, object]
+    ) -> None:
+        import rerun as rr
+
+        recording = self._recording
+        assert recording is not None
+        text = " ".join([name, *(f"{key}={value}" for key, value in fields.items())])
+        recording.send_columns(
+            "events",
+            indexes=[rr.TimeColumn("tick", sequence=[seq]), rr.TimeColumn("time", duration=[t])],
+            columns=rr.TextLog.columns(text=[text], level=[_LEVELS.get(level, "INFO")]),
+        )
+
+
+def _check_port_free(host: str, port: int) -> None:
+    """Raise OSError if ``host:port`` cannot be bound for TCP now."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError as exc:
+            raise OSError(exc.errno, f"cannot listen on {host}:{port}: {exc.strerror}") from exc
+
+
+def _rerun_cli() -> Path:
+    """The ``rerun`` executable shipped in the rerun-sdk wheel (package ``rerun_cli``)."""
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or spec.origin is None:
+        raise FileNotFoundError("package rerun_cli (part of rerun-sdk) is not installed")
+    return Path(spec.origin).parent / "rerun"
+
+
+def _disable_rerun_analytics() -> None:
+    """Run ``rerun analytics disable`` once per config location, before the SDK starts."""
+    where = (os.environ.get("XDG_CONFIG_HOME"), os.environ.get("HOME"))
+    if where in _analytics_disabled_for:
+        return
+    try:
+        result = subprocess.run(
+            [str(_rerun_cli()), "analytics", "disable"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError) as exc:
+        log.warning("telemetry.analytics_not_disabled", error=str(exc))
+        return
+    if result.returncode != 0:
+        log.warning(
+            "telemetry.analytics_not_disabled",
+            returncode=result.returncode,
+            error=result.stderr.strip()[-500:],
+        )
+        return
+    _analytics_disabled_for.add(where)
