@@ -1,0 +1,228 @@
+"""Shared fixtures: the KST simulator in-process and as a subprocess, and a raw socket client.
+
+* ``start_fake_robot``: a factory, ``await start_fake_robot(clock=..., faithful=...)``, that starts
+  a :class:`fake_robot.server.FakeRobotServer` on an ephemeral loopback port in the test's event
+  loop, backed by a :class:`fake_robot.arm.KinematicArm` at the ``tutorial`` posture; every
+  server is closed at teardown.
+* ``fake_robot``: one such server with the defaults (lockstep clock, default behaviour).
+* ``raw_client``: a factory, ``await raw_client(port)``, of :class:`RawClient` connections.
+* ``fake_robot_process``: ``kst-fake-robot`` as a subprocess (``python -m fake_robot``,
+  kinematic arm, lockstep clock, ``--port 0``), a :class:`SimulatorProcess`; terminated at
+  teardown. :func:`start_simulator_process` starts one with other arguments.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import subprocess
+import sys
+import threading
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from fake_robot.arm import KinematicArm
+from fake_robot.server import FakeRobotServer, ServerTiming
+from kstpy.models import load_model
+
+LOOPBACK = "127.0.0.1"
+RECV_BYTES = 1024
+"""What iiwaPy3 asks of one ``recv``."""
+
+
+class RawClient:
+    """A KST client without framing: each :meth:`recv` is one socket read, as iiwaPy3 does.
+
+    Use :meth:`line` where exact LF framing is wanted instead.
+    """
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        self.reader = reader
+        self.writer = writer
+
+    @classmethod
+    async def connect(cls, port: int, host: str = LOOPBACK) -> RawClient:
+        """Open a TCP connection to a KST server."""
+        reader, writer = await asyncio.open_connection(host, port)
+        return cls(reader, writer)
+
+    async def send(self, data: str | bytes) -> None:
+        """Send a request: a ``str`` gets one LF appended, ``bytes`` go as they are."""
+        self.writer.write(data.encode("latin-1") + b"\n" if isinstance(data, str) else data)
+        await self.writer.drain()
+
+    async def recv(self, timeout: float = 2.0) -> bytes:
+        """One read of up to 1024 bytes (``b""`` at end of stream)."""
+        return await asyncio.wait_for(self.reader.read(RECV_BYTES), timeout)
+
+    async def request(self, data: str | bytes, timeout: float = 2.0) -> bytes:
+        """Send a request and return what the next single read brings."""
+        await self.send(data)
+        return await self.recv(timeout)
+
+    async def line(self, timeout: float = 2.0) -> bytes:
+        """Read exactly one LF-terminated line."""
+        return await asyncio.wait_for(self.reader.readline(), timeout)
+
+    async def silent(self, wait: float = 0.2) -> bool:
+        """Whether nothing at all arrives within ``wait`` seconds (end of stream counts)."""
+        try:
+            data = await asyncio.wait_for(self.reader.read(RECV_BYTES), wait)
+        except TimeoutError:
+            return True
+        return data == b""
+
+    async def probe(self, timeout: float = 2.0) -> bool:
+        """Send ``getPin3`` and check that the next read is exactly its reply.
+
+        The server answers in order, so any reply still owed to an earlier line (one that should
+        have been silent) would arrive first: a fast, deterministic check for silence.
+        """
+        return await self.request("getPin3", timeout) == b"1\n\n"
+
+    async def at_eof(self, timeout: float = 2.0) -> bool:
+        """Whether the server closes the connection within ``timeout`` seconds."""
+        try:
+            return await asyncio.wait_for(self.reader.read(RECV_BYTES), timeout) == b""
+        except TimeoutError:
+            return False
+        except ConnectionError:
+            return True
+
+    async def close(self) -> None:
+        """Close the socket (without ``end``)."""
+        self.writer.close()
+        with contextlib.suppress(ConnectionError):
+            await self.writer.wait_closed()
+
+
+StartFakeRobot = Callable[..., Awaitable[FakeRobotServer]]
+
+
+@pytest.fixture
+async def start_fake_robot() -> AsyncIterator[StartFakeRobot]:
+    """Factory of in-process simulators on ephemeral ports, all closed at teardown."""
+    servers: list[FakeRobotServer] = []
+    model = load_model()
+
+    async def start(
+        *,
+        clock: str = "lockstep",
+        faithful: bool = False,
+        posture: str = "tutorial",
+        timing: ServerTiming | None = None,
+        period_s: float = 1.0 / 30.0,
+    ) -> FakeRobotServer:
+        arm = KinematicArm(model)
+        arm.reset(model.homes[posture])
+        server = FakeRobotServer(
+            arm,
+            model=model,
+            clock=clock,
+            period_s=period_s,
+            port=0,
+            faithful=faithful,
+            timing=timing,
+        )
+        await server.start()
+        servers.append(server)
+        return server
+
+    yield start
+    for server in servers:
+        await server.close()
+
+
+@pytest.fixture
+async def fake_robot(start_fake_robot: StartFakeRobot) -> FakeRobotServer:
+    """An in-process simulator: kinematic arm at ``tutorial``, lockstep clock, default mode."""
+    return await start_fake_robot()
+
+
+@pytest.fixture
+async def raw_client() -> AsyncIterator[Callable[[int], Awaitable[RawClient]]]:
+    """Factory of raw KST connections to a port, all closed at teardown."""
+    clients: list[RawClient] = []
+
+    async def connect(port: int) -> RawClient:
+        client = await RawClient.connect(port)
+        clients.append(client)
+        return client
+
+    yield connect
+    for client in clients:
+        await client.close()
+
+
+@dataclass
+class SimulatorProcess:
+    """A ``kst-fake-robot`` subprocess and the address it printed."""
+
+    process: subprocess.Popen[str]
+    host: str
+    port: int
+    stderr_path: Path
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, then wait; returns the exit status."""
+        if self.process.poll() is None:
+            self.process.terminate()
+        return self.process.wait(timeout)
+
+
+def start_simulator_process(
+    *args: str, stderr_path: Path, startup_timeout: float = 30.0
+) -> SimulatorProcess:
+    """Start ``python -m fake_robot --port 0 ARGS`` and read its listening line.
+
+    Raises
+    ------
+    RuntimeError
+        If the process exits or prints something else first.
+    """
+    command = [sys.executable, "-m", "fake_robot", "--port", "0", *args]
+    with stderr_path.open("w") as stderr:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)
+    assert process.stdout is not None
+    line = _readline_with_timeout(process, startup_timeout)
+    prefix = "kst-fake-robot listening on "
+    if not line.startswith(prefix):
+        process.kill()
+        process.wait()
+        raise RuntimeError(f"simulator did not start: {line!r}; {stderr_path.read_text()}")
+    host, port = line[len(prefix) :].strip().rsplit(":", 1)
+    return SimulatorProcess(process, host, int(port), stderr_path)
+
+
+def _readline_with_timeout(process: subprocess.Popen[str], timeout: float) -> str:
+    assert process.stdout is not None
+    result: list[str] = []
+
+    def read() -> None:
+        assert process.stdout is not None
+        result.append(process.stdout.readline())
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout)
+    return result[0] if result else ""
+
+
+@pytest.fixture
+def fake_robot_process(tmp_path: Path) -> Iterator[SimulatorProcess]:
+    """``kst-fake-robot --arm kinematic --clock lockstep --port 0`` as a subprocess."""
+    simulator = start_simulator_process(
+        "--arm", "kinematic", "--clock", "lockstep", stderr_path=tmp_path / "simulator.log"
+    )
+    yield simulator
+    simulator.stop()
+
+
+def reply_numbers(reply: bytes) -> list[float]:
+    """The numbers of a KST numeric reply line (``v1_v2_..._vn_\\n``)."""
+    text = reply.decode("ascii")
+    assert text.endswith("_\n"), text
+    return [float(token) for token in text[:-2].split("_")]
