@@ -44,7 +44,7 @@ __all__ = [
 ]
 
 
-class SafetyViolation(RuntimeError):  # noqa: N818 (the name DESIGN and STYLE use)
+class SafetyViolation(RuntimeError):
     """A commanded or measured position breaks a safety limit.
 
     Parameters

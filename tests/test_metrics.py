@@ -90,20 +90,20 @@ def test_metrics_arrays_are_read_only() -> None:
 
 
 def test_converged_when_every_joint_is_at_or_under_the_thresholds() -> None:
-    metrics = IterationMetrics([0.1, 0.2], [0.1, 0.03], [0.05, 0.01])
+    metrics = IterationMetrics(np.array([0.1, 0.2]), np.array([0.1, 0.03]), np.array([0.05, 0.01]))
     assert converged(metrics, max_error_rate=0.2)
     assert converged(metrics, max_error_rate=0.2, max_abs_error_rad=0.1)
     assert converged(metrics, max_abs_error_rad=[0.1, 0.03])
 
 
 def test_not_converged_when_one_joint_is_over_a_threshold() -> None:
-    metrics = IterationMetrics([0.1, 0.2], [0.1, 0.03], [0.05, 0.01])
+    metrics = IterationMetrics(np.array([0.1, 0.2]), np.array([0.1, 0.03]), np.array([0.05, 0.01]))
     assert not converged(metrics, max_error_rate=0.15)
     assert not converged(metrics, max_error_rate=0.3, max_abs_error_rad=0.05)
 
 
 def test_not_converged_with_a_nan_metric() -> None:
-    metrics = IterationMetrics([math.nan, 0.0], [0.0, 0.0], [0.0, 0.0])
+    metrics = IterationMetrics(np.array([math.nan, 0.0]), np.zeros(2), np.zeros(2))
     assert not converged(metrics, max_error_rate=1.0)
 
 

@@ -32,8 +32,15 @@ class SimulatedTime:
         self.now += seconds
 
 
-def pacer(time: SimulatedTime, spin: float = 0.0, **kwargs: float) -> Pacer:
-    return Pacer(PERIOD, "realtime", time.clock, spin=spin, sleep=time.sleep, **kwargs)
+def pacer(time: SimulatedTime, spin: float = 0.0, overrun_fraction: float = 0.1) -> Pacer:
+    return Pacer(
+        PERIOD,
+        "realtime",
+        time.clock,
+        spin=spin,
+        sleep=time.sleep,
+        overrun_fraction=overrun_fraction,
+    )
 
 
 async def test_the_first_tick_returns_at_once_and_anchors_the_grid() -> None:

@@ -92,10 +92,10 @@ def test_limits_arrays_are_read_only(limits: SafetyLimits) -> None:
 def test_direct_construction_rejects_an_empty_range() -> None:
     with pytest.raises(SafetyLimitsError, match="A1: empty range"):
         SafetyLimits(
-            position_min=[0.0],
-            position_max=[0.0],
-            max_step=[0.1],
-            tracking_error_max=[0.1],
+            position_min=np.array([0.0]),
+            position_max=np.array([0.0]),
+            max_step=np.array([0.1]),
+            tracking_error_max=np.array([0.1]),
             joint_names=("A1",),
         )
 

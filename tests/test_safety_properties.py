@@ -1,8 +1,9 @@
 """Property tests of the input guard: whatever the learned input, what is streamed is safe.
 
-Inputs are drawn as arbitrary finite float64 numbers (up to 1.8e308 rad) or as random walks from the start
-position with steps of any size; limits are drawn from the iiwa datasheet with random margins,
-velocity fractions and periods. Hypothesis runs derandomised, so every run checks the same cases.
+Inputs are drawn as arbitrary finite float64 numbers (up to 1.8e308 rad) or as random walks from
+the start position with steps of any size; limits are drawn from the iiwa datasheet with random
+margins, velocity fractions and periods. Hypothesis runs derandomised: every run checks the same
+cases.
 """
 
 from __future__ import annotations
