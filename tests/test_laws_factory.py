@@ -30,7 +30,7 @@ def test_mfailc_from_an_empty_mapping_takes_the_defaults() -> None:
     law = law_from_config("mfailc", {}, n_joints=7)
     assert isinstance(law, Mfailc)
     state = law.initial_state(np.zeros((10, 7)), np.zeros((10, 7)))
-    assert state.phi.shape == (1, 10, 7)
+    assert state.to_dict()["phi"].shape == (1, 10, 7)
 
 
 @pytest.mark.parametrize(

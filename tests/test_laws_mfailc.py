@@ -29,9 +29,9 @@ def hand_state() -> LawState:
         k=2,
         u=column(1.0, 1.0),
         y_d=column(0.0, 4.0),
-        past_inputs=np.stack([column(0.0, 0.0)]),
+        past_inputs=(column(0.0, 0.0),),
         y_prev=column(0.0, 0.0),
-        phi=np.stack([column(2.0, 2.0)]),
+        phi=(column(2.0, 2.0),),
         psi=np.zeros((2, 1)),
         dd=np.zeros((2, 1)),
     )
@@ -39,7 +39,7 @@ def hand_state() -> LawState:
 
 def test_phi_estimate_by_hand() -> None:
     new = Mfailc(HAND, 1).update(hand_state(), column(0.0, 3.0))
-    assert new.phi[0, 0, 0] == pytest.approx(2.25, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.25, abs=1e-15)
 
 
 def test_control_law_by_hand() -> None:
@@ -48,17 +48,17 @@ def test_control_law_by_hand() -> None:
 
 
 def test_phi_resets_where_the_input_did_not_change() -> None:
-    state = replace(hand_state(), past_inputs=np.stack([column(1.0, 1.0)]))
+    state = replace(hand_state(), past_inputs=(column(1.0, 1.0),))
     new = Mfailc(HAND, 1).update(state, column(0.0, 3.0))
-    assert np.all(new.phi == 2.0)
+    assert np.all(new.phi[0] == 2.0)
 
 
 def test_phi_resets_where_its_sign_flips() -> None:
     # Δy = -10: φ̂ = 2 + 0.5·(-12)/2 = -1
     flipped = Mfailc(replace(HAND, sign_reset=False), 1).update(hand_state(), column(0.0, -10.0))
     reset = Mfailc(HAND, 1).update(hand_state(), column(0.0, -10.0))
-    assert flipped.phi[0, 0, 0] == pytest.approx(-1.0, abs=1e-15)
-    assert reset.phi[0, 0, 0] == 2.0
+    assert flipped.phi[0][0, 0] == pytest.approx(-1.0, abs=1e-15)
+    assert reset.phi[0][0, 0] == 2.0
 
 
 def test_shift_pairs_the_input_with_a_later_error() -> None:

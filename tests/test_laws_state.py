@@ -82,7 +82,7 @@ def test_with_input_learns_from_the_input_actually_applied() -> None:
     new = law.update(applied, np.array([[0.0], [2.0]]))
     # φ̂_3 = 2 + 0.5·0.5·(2 - 2·0.5) / (1 + 0.25) = 2.2 (with Δu = 0.8 it would be 2.0976)
     assert np.all(new.past_inputs[0] == 0.5)
-    assert new.phi[0, 0, 0] == pytest.approx(2.2, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.2, abs=1e-15)
 
 
 def test_with_input_refuses_another_shape() -> None:

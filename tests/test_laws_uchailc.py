@@ -50,9 +50,9 @@ def base_state(k: int = 2, phis: tuple[float, ...] = (2.0,), past: tuple[float, 
         k=k,
         u=column(1.0, 1.0),
         y_d=column(0.0, 4.0),
-        past_inputs=np.stack([column(p, p) for p in past]),
+        past_inputs=tuple(column(p, p) for p in past),
         y_prev=column(0.0, 0.0),
-        phi=np.stack([column(p, p) for p in phis]),
+        phi=tuple(column(p, p) for p in phis),
         psi=column(1.0, 1.0),
         dd=column(0.5, 0.5),
     )
@@ -68,7 +68,7 @@ def test_uncertainty_estimate_follows_eq_12() -> None:
 
 def test_phi_estimate_follows_eq_15_below_the_high_order() -> None:
     new = Uchailc(HAND, 1).update(base_state(), Y_K)
-    assert new.phi[0, 0, 0] == pytest.approx(2.125, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.125, abs=1e-15)
 
 
 def test_psi_estimate_follows_eq_16() -> None:
@@ -87,7 +87,7 @@ def test_printed_sign_of_omega_is_an_option() -> None:
     # ψ̂ = 1 + 0.5·0.5·1.5/1.25
     new = Uchailc(replace(HAND, omega_sign="minus"), 1).update(base_state(), Y_K)
     assert new.dd[0, 0] == pytest.approx(0.875, abs=1e-15)
-    assert new.phi[0, 0, 0] == pytest.approx(2.375, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.375, abs=1e-15)
     assert new.psi[0, 0] == pytest.approx(1.3, abs=1e-15)
 
 
@@ -98,14 +98,14 @@ HIGH_ORDER_STATE = {"k": 3, "phis": (2.0, 4.0, 6.0), "past": (0.0, -1.0)}
 def test_high_order_phi_estimate_is_the_projection_form_of_eq_25() -> None:
     # φ̂_4 = 3.4 + 0.5·1·(3 - 3.4·1 - 1·0.5) / (1 + 1) = 3.4 - 0.225
     new = Uchailc(HAND, 1).update(base_state(**HIGH_ORDER_STATE), Y_K)
-    assert new.phi[0, 0, 0] == pytest.approx(3.175, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(3.175, abs=1e-15)
 
 
 def test_printed_eq_25_is_an_option() -> None:
     # φ̂_4 = (0.5·1·(3 - 1·0.5) + 1·3.4) / (1 + 1) = (1.25 + 3.4) / 2
     params = replace(HAND, phi_high_order_form="printed")
     new = Uchailc(params, 1).update(base_state(**HIGH_ORDER_STATE), Y_K)
-    assert new.phi[0, 0, 0] == pytest.approx(2.325, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.325, abs=1e-15)
 
 
 def test_high_order_control_law_follows_eq_27() -> None:
@@ -120,8 +120,8 @@ def test_high_order_terms_start_at_iteration_m_plus_one() -> None:
     law = Uchailc(HAND, 1)
     third = law.update(base_state(k=2, phis=(2.0, 4.0), past=(0.0,)), Y_K)
     fourth = law.update(base_state(**HIGH_ORDER_STATE), Y_K)
-    assert third.phi[0, 0, 0] == pytest.approx(2.125, abs=1e-15)  # (15) at k = 3 = m
-    assert fourth.phi[0, 0, 0] == pytest.approx(3.175, abs=1e-15)  # (25) at k = 4 = m + 1
+    assert third.phi[0][0, 0] == pytest.approx(2.125, abs=1e-15)  # (15) at k = 3 = m
+    assert fourth.phi[0][0, 0] == pytest.approx(3.175, abs=1e-15)  # (25) at k = 4 = m + 1
 
 
 def test_first_update_resets_and_applies_the_plain_gain() -> None:
@@ -130,7 +130,7 @@ def test_first_update_resets_and_applies_the_plain_gain() -> None:
     law = Uchailc(HAND, 1)
     state = law.initial_state(column(0.0, 0.0), column(0.0, 4.0))
     new = law.update(state, Y_K)
-    assert new.phi[0, 0, 0] == 2.0
+    assert new.phi[0][0, 0] == 2.0
     assert new.psi[0, 0] == 1.0
     assert new.dd[0, 0] == 0.0
     assert new.u[0, 0] == pytest.approx(0.2, abs=1e-15)
@@ -138,15 +138,15 @@ def test_first_update_resets_and_applies_the_plain_gain() -> None:
 
 def test_phi_resets_where_the_input_did_not_change() -> None:
     # Δu = 0 at both samples: (17) returns φ̂ to φ1 = 2 from φ̂_k = 5
-    state = replace(base_state(phis=(5.0,)), past_inputs=np.stack([column(1.0, 1.0)]))
+    state = replace(base_state(phis=(5.0,)), past_inputs=(column(1.0, 1.0),))
     new = Uchailc(HAND, 1).update(state, Y_K)
-    assert new.phi[0, 0, 0] == 2.0
+    assert new.phi[0][0, 0] == 2.0
 
 
 def test_phi_resets_where_the_estimate_falls_below_eps1() -> None:
     # Δy = 0.5: φ̂ = 2 + 0.5·1·(0.5 - 2.5) / 2 = 1.5 <= eps1 = 1.5
     new = Uchailc(replace(HAND, eps1=1.5), 1).update(base_state(), column(0.0, 0.5))
-    assert new.phi[0, 0, 0] == 2.0
+    assert new.phi[0][0, 0] == 2.0
 
 
 def test_phi_resets_where_its_sign_flips() -> None:
@@ -154,8 +154,8 @@ def test_phi_resets_where_its_sign_flips() -> None:
     y = column(0.0, -10.0)
     flipped = Uchailc(replace(HAND, sign_reset=False), 1).update(base_state(), y)
     reset = Uchailc(HAND, 1).update(base_state(), y)
-    assert flipped.phi[0, 0, 0] == pytest.approx(-1.125, abs=1e-15)
-    assert reset.phi[0, 0, 0] == 2.0
+    assert flipped.phi[0][0, 0] == pytest.approx(-1.125, abs=1e-15)
+    assert reset.phi[0][0, 0] == 2.0
 
 
 def test_psi_resets_where_the_uncertainty_estimate_was_zero() -> None:
@@ -204,14 +204,14 @@ def test_estimator_pairs_the_input_with_the_shifted_output() -> None:
         k=2,
         u=column(1.0, 0.0, 0.0, 0.0),
         y_d=np.zeros((4, 1)),
-        past_inputs=np.zeros((1, 4, 1)),
+        past_inputs=(np.zeros((4, 1)),),
         y_prev=np.zeros((4, 1)),
-        phi=np.full((1, 4, 1), 2.0),
+        phi=(np.full((4, 1), 2.0),),
         psi=np.ones((4, 1)),
         dd=np.full((4, 1), 0.5),
     )
     new = law.update(state, column(0.0, 5.0, 3.0, 0.0))
-    assert new.phi[0, 0, 0] == pytest.approx(2.125, abs=1e-15)
+    assert new.phi[0][0, 0] == pytest.approx(2.125, abs=1e-15)
 
 
 def test_per_joint_gains_act_on_their_own_column() -> None:
@@ -227,5 +227,5 @@ def test_state_keeps_m_phi_estimates_and_n_minus_one_past_inputs() -> None:
     state = law.initial_state(column(0.0, 0.0), column(0.0, 4.0))
     for _ in range(6):
         state = law.update(state, Y_K)
-    assert state.phi.shape == (3, 2, 1)
-    assert state.past_inputs.shape == (2, 2, 1)
+    assert len(state.phi) == 3
+    assert len(state.past_inputs) == 2

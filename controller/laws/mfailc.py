@@ -19,8 +19,10 @@ from numpy.typing import ArrayLike
 
 from controller.laws.alignment import advance
 from controller.laws.filters import ZeroPhaseLowpass
-from controller.laws.parameters import MfailcParams, per_joint
-from controller.laws.state import FloatArray, LawState, checked_signal, frozen_array, readonly
+from controller.laws.parameters import MfailcParams, TiledGains, per_joint
+from controller.laws.state import LawState, checked_signal, frozen_array, readonly
+
+JOINT_GAINS = ("eta", "mu", "rho", "lam", "phi1", "eps")
 
 
 class Mfailc:
@@ -38,12 +40,9 @@ class Mfailc:
         self.params = params
         self.n_joints = n_joints
 
-        def joint(field: str) -> FloatArray:
-            return per_joint(getattr(params, field), n_joints, field)
-
-        self._eta, self._mu = joint("eta"), joint("mu")
-        self._rho, self._lam = joint("rho"), joint("lam")
-        self._phi1, self._eps = joint("phi1"), joint("eps")
+        gains = {f: per_joint(getattr(params, f), n_joints, f) for f in JOINT_GAINS}
+        self._phi1 = gains["phi1"]
+        self._gains = TiledGains(gains)
         self._lead = 1 + params.shift
         self._filter = (
             None
@@ -72,9 +71,9 @@ class Mfailc:
             k=1,
             u=frozen_array(u),
             y_d=frozen_array(desired),
-            past_inputs=frozen_array(np.empty((0, *u.shape))),
+            past_inputs=(),
             y_prev=None,
-            phi=frozen_array(np.broadcast_to(self._phi1, (1, *u.shape))),
+            phi=(frozen_array(np.broadcast_to(self._phi1, u.shape)),),
             psi=zeros,
             dd=zeros,
         )
@@ -92,6 +91,7 @@ class Mfailc:
         y_k = checked_signal("y", y, self.n_joints, self._min_samples)
         if y_k.shape != state.u.shape:
             raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
+        g = self._gains(y_k.shape[0])
         u, phi = state.u, state.phi[0]
         e = advance(state.y_d - y_k, self._lead)
         if state.y_prev is None:
@@ -101,13 +101,13 @@ class Mfailc:
             du = u - state.past_inputs[0]
             dy = advance(y_k - state.y_prev, self._lead)
 
-        phi_next = phi + self._eta * du * (dy - phi * du) / (self._mu + du * du)
-        reset = (np.abs(phi_next) <= self._eps) | (np.abs(du) <= self._eps)
+        phi_next = phi + g["eta"] * du * (dy - phi * du) / (g["mu"] + du * du)
+        reset = (np.abs(phi_next) <= g["eps"]) | (np.abs(du) <= g["eps"])
         if self.params.sign_reset:
-            reset |= np.sign(phi_next) != np.sign(self._phi1)
-        phi_next = np.where(reset, self._phi1, phi_next)
+            reset |= (phi_next > 0.0) != (g["phi1"] > 0.0)
+        phi_next = np.where(reset, g["phi1"], phi_next)
 
-        u_next = u + self._rho * phi_next * e / (self._lam + phi_next * phi_next)
+        u_next = u + g["rho"] * phi_next * e / (g["lam"] + phi_next * phi_next)
         if self._filter is not None:
             u_next = u + self._filter(u_next - u)
         return LawState(
@@ -115,9 +115,9 @@ class Mfailc:
             k=state.k + 1,
             u=readonly(u_next),
             y_d=state.y_d,
-            past_inputs=u[None],
+            past_inputs=(u,),
             y_prev=frozen_array(y_k),
-            phi=readonly(phi_next[None]),
+            phi=(readonly(phi_next),),
             psi=state.psi,
             dd=state.dd,
         )

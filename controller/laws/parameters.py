@@ -45,6 +45,33 @@ def per_joint(value: JointValue, n_joints: int, name: str) -> NDArray[np.float64
     return values
 
 
+class TiledGains:
+    """Per-joint gains, tiled on demand to contiguous arrays of shape (T, n).
+
+    numpy multiplies a (T, n) array by an (n,) array several times slower than by another
+    (T, n) array, so a law tiles its gains once per signal length.
+
+    Parameters
+    ----------
+    values : mapping of gain name to ndarray, shape (n,).
+    """
+
+    def __init__(self, values: dict[str, NDArray[np.float64]]) -> None:
+        self._values = values
+        self._samples = -1
+        self._tiled: dict[str, NDArray[np.float64]] = {}
+
+    def __call__(self, n_samples: int) -> dict[str, NDArray[np.float64]]:
+        """The gains as arrays of shape (n_samples, n), by name."""
+        if n_samples != self._samples:
+            self._tiled = {
+                name: np.ascontiguousarray(np.broadcast_to(v, (n_samples, v.size)))
+                for name, v in self._values.items()
+            }
+            self._samples = n_samples
+        return self._tiled
+
+
 def _values(name: str, value: object) -> list[float]:
     items = value if isinstance(value, tuple) else (value,)
     if not items:

@@ -45,10 +45,11 @@ class LawState:
     u : ndarray, shape (T, n), the input u_k to apply in iteration k (units of the plant's input,
         rad for joint commands).
     y_d : ndarray, shape (T, n), desired outputs, ``y_d[t]`` at sample t.
-    past_inputs : ndarray, shape (p, T, n), u_{k-1}, u_{k-2}, ... most recent first; p = 0 at
-        k = 1.
+    past_inputs : tuple of p ndarrays of shape (T, n), u_{k-1}, u_{k-2}, ... most recent first;
+        empty at k = 1.
     y_prev : ndarray, shape (T, n), the outputs y_{k-1} measured in iteration k-1, or None at k = 1.
-    phi : ndarray, shape (r, T, n), the PPD estimates φ̂_k, φ̂_{k-1}, ... most recent first.
+    phi : tuple of r >= 1 ndarrays of shape (T, n), the PPD estimates φ̂_k, φ̂_{k-1}, ... most
+        recent first.
     psi : ndarray, shape (T, n), the PPD estimate ψ̂_k of the uncertainty (zero in MFAILC).
     dd : ndarray, shape (T, n), the uncertainty estimate Δd̂_k (zero in MFAILC).
     """
@@ -57,9 +58,9 @@ class LawState:
     k: int
     u: FloatArray
     y_d: FloatArray
-    past_inputs: FloatArray
+    past_inputs: tuple[FloatArray, ...]
     y_prev: FloatArray | None
-    phi: FloatArray
+    phi: tuple[FloatArray, ...]
     psi: FloatArray
     dd: FloatArray
 
@@ -81,15 +82,19 @@ class LawState:
     def to_dict(self) -> dict[str, Any]:
         """The state as a flat dict of numpy arrays, one str (``law``) and one int (``k``).
 
-        Suitable for ``numpy.savez(file, **state.to_dict())``; ``y_prev`` is left out at k = 1.
+        Suitable for ``numpy.savez(file, **state.to_dict())``. The histories are stacked:
+        ``past_inputs`` has shape (p, T, n), ``phi`` shape (r, T, n); ``y_prev`` is left out at
+        k = 1.
         """
         out: dict[str, Any] = {
             "law": self.law,
             "k": self.k,
             "u": self.u,
             "y_d": self.y_d,
-            "past_inputs": self.past_inputs,
-            "phi": self.phi,
+            "past_inputs": np.stack(self.past_inputs)
+            if self.past_inputs
+            else np.empty((0, *self.u.shape)),
+            "phi": np.stack(self.phi),
             "psi": self.psi,
             "dd": self.dd,
         }
@@ -117,9 +122,9 @@ class LawState:
             k=int(np.asarray(data["k"])),
             u=u,
             y_d=frozen_array(data["y_d"]),
-            past_inputs=frozen_array(data["past_inputs"]),
+            past_inputs=tuple(frozen_array(x) for x in np.asarray(data["past_inputs"])),
             y_prev=y_prev,
-            phi=frozen_array(data["phi"]),
+            phi=tuple(frozen_array(x) for x in np.asarray(data["phi"])),
             psi=frozen_array(data["psi"]),
             dd=frozen_array(data["dd"]),
         )
@@ -136,12 +141,10 @@ def _check_shapes(state: LawState) -> None:
         if value is not None and value.shape != shape:
             raise ValueError(f"{name}: expected shape {shape}, got {value.shape}")
     for name in ("past_inputs", "phi"):
-        value = getattr(state, name)
-        if value.ndim != 3 or value.shape[1:] != shape:
-            raise ValueError(
-                f"{name}: expected shape (p, {shape[0]}, {shape[1]}), got {value.shape}"
-            )
-    if state.k < 1 or state.phi.shape[0] < 1:
+        for value in getattr(state, name):
+            if value.shape != shape:
+                raise ValueError(f"{name}: expected entries of shape {shape}, got {value.shape}")
+    if state.k < 1 or not state.phi:
         raise ValueError(f"k: expected k >= 1 and at least one phi, got k = {state.k}")
     if (state.k == 1) != (state.y_prev is None):
         raise ValueError("y_prev: present exactly when k > 1")

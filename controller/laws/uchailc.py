@@ -28,18 +28,30 @@ from numpy.typing import ArrayLike
 
 from controller.laws.alignment import advance
 from controller.laws.filters import ZeroPhaseLowpass
-from controller.laws.parameters import UchailcParams, per_joint
+from controller.laws.parameters import TiledGains, UchailcParams, per_joint
 from controller.laws.state import FloatArray, LawState, checked_signal, frozen_array, readonly
 
+JOINT_GAINS = (
+    *(f"beta{i}" for i in range(1, 5)),
+    *(f"delta{i}" for i in range(1, 5)),
+    "phi1",
+    "psi1",
+    "eps1",
+    "eps2",
+    "d_bar",
+)
 
-def weighted_sum(weights: FloatArray, newest: FloatArray, older: FloatArray) -> FloatArray:
+
+def weighted_sum(
+    weights: FloatArray, newest: FloatArray, older: tuple[FloatArray, ...]
+) -> FloatArray:
     """Σ_i w_i x_i over ``newest`` followed by the first len(weights)-1 arrays of ``older``.
 
     Parameters
     ----------
     weights : ndarray, shape (m,)
     newest : ndarray, shape (T, n)
-    older : ndarray, shape (p, T, n), p >= m - 1, most recent first.
+    older : at least m - 1 arrays of shape (T, n), most recent first.
     """
     total: FloatArray = weights[0] * newest
     for weight, value in zip(weights[1:], older, strict=False):
@@ -62,16 +74,9 @@ class Uchailc:
         self.params = params
         self.n_joints = n_joints
 
-        def joint(field: str) -> FloatArray:
-            return per_joint(getattr(params, field), n_joints, field)
-
-        self._beta1, self._beta2 = joint("beta1"), joint("beta2")
-        self._beta3, self._beta4 = joint("beta3"), joint("beta4")
-        self._delta1, self._delta2 = joint("delta1"), joint("delta2")
-        self._delta3, self._delta4 = joint("delta3"), joint("delta4")
-        self._phi1, self._psi1 = joint("phi1"), joint("psi1")
-        self._eps1, self._eps2 = joint("eps1"), joint("eps2")
-        self._dd_limit = 2.0 * joint("d_bar")
+        gains = {f: per_joint(getattr(params, f), n_joints, f) for f in JOINT_GAINS}
+        self._phi1, self._psi1 = gains["phi1"], gains["psi1"]
+        self._gains = TiledGains(gains)
         self._alpha = np.asarray(params.alpha, dtype=np.float64)
         self._mu = np.asarray(params.mu, dtype=np.float64)
         self._omega_sign = 1.0 if params.omega_sign == "plus" else -1.0
@@ -112,9 +117,9 @@ class Uchailc:
             k=1,
             u=frozen_array(u),
             y_d=frozen_array(desired),
-            past_inputs=frozen_array(np.empty((0, *u.shape))),
+            past_inputs=(),
             y_prev=None,
-            phi=frozen_array(np.broadcast_to(self._phi1, (1, *u.shape))),
+            phi=(frozen_array(np.broadcast_to(self._phi1, u.shape)),),
             psi=frozen_array(np.broadcast_to(self._psi1, u.shape)),
             dd=frozen_array(np.zeros(u.shape)),
         )
@@ -133,6 +138,7 @@ class Uchailc:
         if y_k.shape != state.u.shape:
             raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
         p = self.params
+        g = self._gains(y_k.shape[0])
         k_next = state.k + 1
         u, phi, psi, dd = state.u, state.phi[0], state.psi, state.dd
 
@@ -151,32 +157,33 @@ class Uchailc:
             phi_bar = weighted_sum(self._alpha, phi, state.phi[1:])
             if p.phi_high_order_form == "projection":
                 omega_bar = phi_bar * du + self._omega_sign * psi * dd
-                phi_next = phi_bar + self._beta2 * du * (dy - omega_bar) / (self._delta2 + du2)
+                phi_next = phi_bar + g["beta2"] * du * (dy - omega_bar) / (g["delta2"] + du2)
             else:
-                phi_next = (self._beta2 * du * (dy - psi * dd) + self._delta2 * phi_bar) / (
-                    self._delta2 + du2
+                phi_next = (g["beta2"] * du * (dy - psi * dd) + g["delta2"] * phi_bar) / (
+                    g["delta2"] + du2
                 )  # eq. (25) as printed
         else:
-            phi_next = phi + self._beta2 * du * innovation / (self._delta2 + du2)  # eq. (15)
-        reset_phi = (np.abs(phi_next) <= self._eps1) | (np.abs(du) <= self._eps1)
+            phi_next = phi + g["beta2"] * du * innovation / (g["delta2"] + du2)  # eq. (15)
+        reset_phi = (np.abs(phi_next) <= g["eps1"]) | (np.abs(du) <= g["eps1"])
         if p.sign_reset:
-            reset_phi |= np.sign(phi_next) != np.sign(self._phi1)
-        phi_next = np.where(reset_phi, self._phi1, phi_next)  # eq. (17)
+            reset_phi |= (phi_next > 0.0) != (g["phi1"] > 0.0)
+        phi_next = np.where(reset_phi, g["phi1"], phi_next)  # eq. (17)
 
         if p.compensation:
-            dd_next = dd + self._beta1 * psi * innovation / (self._delta1 + psi * psi)  # eq. (12)
-            psi_next = psi + self._beta3 * dd * innovation / (self._delta3 + dd * dd)  # eq. (16)
-            reset_psi = (np.abs(psi_next) <= self._eps2) | (np.abs(dd) <= self._eps2)
-            psi_next = readonly(np.where(reset_psi, self._psi1, psi_next))  # eq. (18)
-            dd_next = readonly(np.where(np.abs(dd_next) > self._dd_limit, 0.0, dd_next))  # eq. (19)
+            dd_next = dd + g["beta1"] * psi * innovation / (g["delta1"] + psi * psi)  # eq. (12)
+            psi_next = psi + g["beta3"] * dd * innovation / (g["delta3"] + dd * dd)  # eq. (16)
+            reset_psi = (np.abs(psi_next) <= g["eps2"]) | (np.abs(dd) <= g["eps2"])
+            psi_next = readonly(np.where(reset_psi, g["psi1"], psi_next))  # eq. (18)
+            cleared = np.abs(dd_next) > 2.0 * g["d_bar"]
+            dd_next = readonly(np.where(cleared, 0.0, dd_next))  # eq. (19)
         else:
             dd_next, psi_next = dd, psi
 
         phi_sq = phi_next * phi_next
-        step = self._beta4 * phi_next * (e - psi_next * dd_next) / (self._delta4 + phi_sq)
+        step = g["beta4"] * phi_next * (e - psi_next * dd_next) / (g["delta4"] + phi_sq)
         if k_next > self.input_order:
             u_bar = weighted_sum(self._mu, u, state.past_inputs)
-            u_next = u + self._delta4 * (u_bar - u) / (self._delta4 + phi_sq) + step  # eq. (27)
+            u_next = u + g["delta4"] * (u_bar - u) / (g["delta4"] + phi_sq) + step  # eq. (27)
         else:
             u_next = u + step  # eq. (23)
         if self._filter is not None:
@@ -188,9 +195,9 @@ class Uchailc:
             k=k_next,
             u=readonly(u_next),
             y_d=state.y_d,
-            past_inputs=readonly(np.concatenate((u[None], state.past_inputs[: keep_inputs - 1]))),
+            past_inputs=(u, *state.past_inputs[: keep_inputs - 1]),
             y_prev=frozen_array(y_k),
-            phi=readonly(np.concatenate((phi_next[None], state.phi[: self.phi_order - 1]))),
+            phi=(readonly(phi_next), *state.phi[: self.phi_order - 1]),
             psi=psi_next,
             dd=dd_next,
         )

@@ -1,0 +1,127 @@
+"""Time one update of the learning laws on a (1800, 7) iteration (60 s at 30 Hz, 7 joints).
+
+Usage: ``.venv/bin/python bench/bench_laws.py [--repeats N]``
+
+The vectorised UCHAILC and MFAILC updates are timed against a per-sample Python loop of the same
+UCHAILC update in the same run, on the same state (iteration k = 5, so the high-order terms and
+the compensation are active). The loop also checks the vectorised result. Goal: under 2 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from controller.laws import LawState, Mfailc, MfailcParams, Uchailc, UchailcParams
+
+T, N_JOINTS = 1800, 7
+
+
+def per_sample_uchailc(params: UchailcParams, state: LawState, y: np.ndarray) -> np.ndarray:
+    """u_{k+1} by a Python loop over samples and joints (shared scalar parameters, shift 0)."""
+    u, y_d, y_prev = state.u, state.y_d, state.y_prev
+    assert y_prev is not None
+    n_samples, n_joints = u.shape
+    sign = 1.0 if params.omega_sign == "plus" else -1.0
+    b1, b2, b3, b4 = (float(getattr(params, f"beta{i}")) for i in range(1, 5))  # type: ignore[arg-type]
+    d1, d2, d3, d4 = (float(getattr(params, f"delta{i}")) for i in range(1, 5))  # type: ignore[arg-type]
+    phi1, psi1 = float(params.phi1), float(params.psi1)  # type: ignore[arg-type]
+    eps1, eps2 = float(params.eps1), float(params.eps2)  # type: ignore[arg-type]
+    dd_limit = 2.0 * float(params.d_bar)  # type: ignore[arg-type]
+    m, n = len(params.alpha), len(params.mu)
+    k_next = state.k + 1
+    out = np.empty_like(u)
+    for t in range(n_samples):
+        ahead = min(t + 1, n_samples - 1)
+        for j in range(n_joints):
+            du = u[t, j] - state.past_inputs[0][t, j]
+            dy = y[ahead, j] - y_prev[ahead, j]
+            e = y_d[ahead, j] - y[ahead, j]
+            phi, psi, dd = state.phi[0][t, j], state.psi[t, j], state.dd[t, j]
+            innovation = dy - (phi * du + sign * psi * dd)
+            dd_next = dd + b1 * psi * innovation / (d1 + psi * psi)
+            if k_next > m:
+                phi_bar = sum(a * state.phi[i][t, j] for i, a in enumerate(params.alpha))
+                phi_next = phi_bar + b2 * du * (dy - phi_bar * du - sign * psi * dd) / (
+                    d2 + du * du
+                )
+            else:
+                phi_next = phi + b2 * du * innovation / (d2 + du * du)
+            psi_next = psi + b3 * dd * innovation / (d3 + dd * dd)
+            if abs(phi_next) <= eps1 or abs(du) <= eps1 or (phi_next > 0) != (phi1 > 0):
+                phi_next = phi1
+            if abs(psi_next) <= eps2 or abs(dd) <= eps2:
+                psi_next = psi1
+            if abs(dd_next) > dd_limit:
+                dd_next = 0.0
+            step = b4 * phi_next * (e - psi_next * dd_next) / (d4 + phi_next * phi_next)
+            if k_next > n:
+                inputs = [u[t, j], *(state.past_inputs[i][t, j] for i in range(n - 1))]
+                u_bar = sum(w * x for w, x in zip(params.mu, inputs, strict=True))
+                out[t, j] = u[t, j] + d4 * (u_bar - u[t, j]) / (d4 + phi_next**2) + step
+            else:
+                out[t, j] = u[t, j] + step
+    return out
+
+
+def median_seconds(action: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        action()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def warmed_state(law: Uchailc | Mfailc, rng: np.random.Generator) -> tuple[LawState, np.ndarray]:
+    """The state after four iterations on a noisy static plant, and the next measured outputs."""
+    t = np.linspace(0.0, 2.0 * np.pi, T)
+    y_d = np.column_stack([0.5 * np.sin(t + j) for j in range(N_JOINTS)])
+    state = law.initial_state(np.zeros((T, N_JOINTS)), y_d)
+
+    def measure(u: np.ndarray) -> np.ndarray:
+        y = np.zeros_like(u)
+        y[1:] = 0.9 * u[:-1] + 0.01 * rng.standard_normal((T - 1, N_JOINTS))
+        return y
+
+    for _ in range(4):
+        state = law.update(state, measure(np.asarray(state.u)))
+    return state, measure(np.asarray(state.u))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200, help="timed updates (default 200)")
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    params = UchailcParams()
+    uchailc = Uchailc(params, N_JOINTS)
+    mfailc = Mfailc(MfailcParams(), N_JOINTS)
+    u_state, u_y = warmed_state(uchailc, rng)
+    m_state, m_y = warmed_state(mfailc, rng)
+
+    vectorised = median_seconds(lambda: uchailc.update(u_state, u_y), args.repeats)
+    baseline = median_seconds(lambda: mfailc.update(m_state, m_y), args.repeats)
+    filtered_law = Uchailc(UchailcParams(filter_cutoff=0.2), N_JOINTS)
+    filtered = median_seconds(lambda: filtered_law.update(u_state, u_y), args.repeats)
+    start = time.perf_counter()
+    looped = per_sample_uchailc(params, u_state, u_y)
+    loop_seconds = time.perf_counter() - start
+    difference = float(np.abs(looped - uchailc.update(u_state, u_y).u).max())
+
+    print(f"one update of a ({T}, {N_JOINTS}) iteration, median of {args.repeats}:")
+    print(f"  uchailc, vectorised          {vectorised * 1e3:8.3f} ms   (goal < 2 ms)")
+    print(f"  uchailc, vectorised, filter  {filtered * 1e3:8.3f} ms   (cutoff 0.2 Nyquist)")
+    print(f"  mfailc, vectorised           {baseline * 1e3:8.3f} ms")
+    print(f"  uchailc, per-sample loop     {loop_seconds * 1e3:8.3f} ms   (one run)")
+    print(
+        f"  speed-up {loop_seconds / vectorised:.0f}x; max |loop - vectorised| = {difference:.1e}"
+    )
+
+
+if __name__ == "__main__":
+    main()
