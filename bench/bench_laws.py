@@ -21,17 +21,26 @@ from controller.laws import LawState, Mfailc, MfailcParams, Uchailc, UchailcPara
 T, N_JOINTS = 1800, 7
 
 
+def shared(params: UchailcParams, name: str) -> float:
+    """A gain that all joints share (the loop does not take per-joint gains)."""
+    value = getattr(params, name)
+    if not isinstance(value, float | int):
+        raise ValueError(f"{name}: the per-sample loop takes shared gains only")
+    return float(value)
+
+
 def per_sample_uchailc(params: UchailcParams, state: LawState, y: np.ndarray) -> np.ndarray:
     """u_{k+1} by a Python loop over samples and joints (shared scalar parameters, shift 0)."""
     u, y_d, y_prev = state.u, state.y_d, state.y_prev
-    assert y_prev is not None
+    if y_prev is None:
+        raise ValueError("state: the loop needs k > 1")
     n_samples, n_joints = u.shape
     sign = 1.0 if params.omega_sign == "plus" else -1.0
-    b1, b2, b3, b4 = (float(getattr(params, f"beta{i}")) for i in range(1, 5))  # type: ignore[arg-type]
-    d1, d2, d3, d4 = (float(getattr(params, f"delta{i}")) for i in range(1, 5))  # type: ignore[arg-type]
-    phi1, psi1 = float(params.phi1), float(params.psi1)  # type: ignore[arg-type]
-    eps1, eps2 = float(params.eps1), float(params.eps2)  # type: ignore[arg-type]
-    dd_limit = 2.0 * float(params.d_bar)  # type: ignore[arg-type]
+    b1, b2, b3, b4 = (shared(params, f"beta{i}") for i in range(1, 5))
+    d1, d2, d3, d4 = (shared(params, f"delta{i}") for i in range(1, 5))
+    phi1, psi1 = shared(params, "phi1"), shared(params, "psi1")
+    eps1, eps2 = shared(params, "eps1"), shared(params, "eps2")
+    dd_limit = 2.0 * shared(params, "d_bar")
     m, n = len(params.alpha), len(params.mu)
     k_next = state.k + 1
     out = np.empty_like(u)
