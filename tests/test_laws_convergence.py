@@ -78,3 +78,16 @@ def test_identified_shift_on_a_delayed_plant_converges() -> None:
 def test_mfailc_with_a_wrong_shift_diverges_too() -> None:
     errors = max_errors(Mfailc(MfailcParams(), N_JOINTS), delay=1, iterations=100)
     assert errors[-1] > 10.0 * errors[0]
+
+
+def test_update_filter_keeps_a_too_long_shift_bounded() -> None:
+    params = UchailcParams(shift=3, filter_cutoff=0.3)
+    errors = max_errors(Uchailc(params, N_JOINTS), delay=2, iterations=150)
+    assert errors[-1] < 1e-4
+
+
+def test_update_filter_leaves_a_residual_error_at_the_right_shift() -> None:
+    errors = max_errors(
+        Uchailc(UchailcParams(filter_cutoff=0.3), N_JOINTS), delay=0, iterations=100
+    )
+    assert 1e-7 < errors[-1] < 1e-4

@@ -3,7 +3,7 @@
 Usage::
 
     python -m controller.experiments.paper_sim [--seeds N] [--iterations K] [--json FILE]
-        [--plot FILE]
+        [--plot FILE] [--readings]
 
 Readings (ilc-readings R11, R13-R16): the time grid is t = 0..300; the input u(t) produces the
 output y(t+1), so the law works on signals of T = 302 samples with ``y[0]`` = y(0) = 0.5 (the
@@ -25,7 +25,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +72,16 @@ LAWS: dict[str, Callable[[int], LearningLaw]] = {
     "mfailc_hou": lambda n: Mfailc(MFAILC_HOU, n),
     "mfailc_matched": lambda n: Mfailc(MFAILC_MATCHED, n),
 }
+READINGS: dict[str, UchailcParams] = {
+    "uchailc_printed_25": replace(UCHAILC_PAPER, phi_high_order_form="printed"),
+    "uchailc_printed_omega": replace(UCHAILC_PAPER, omega_sign="minus"),
+    "uchailc_printed_both": replace(
+        UCHAILC_PAPER, phi_high_order_form="printed", omega_sign="minus"
+    ),
+    "uchailc_no_compensation": replace(UCHAILC_PAPER, compensation=False),
+    "uchailc_first_order": replace(UCHAILC_PAPER, alpha=(1.0,), mu=(1.0,)),
+}
+"""UCHAILC with the printed readings of ilc-readings R3/R4, and with parts switched off."""
 
 
 def matlab_round(x: FloatArray) -> FloatArray:
@@ -246,6 +256,10 @@ def plot_figure(runs: dict[str, LawRun], floor: float, path: Path) -> None:
     plt.close(fig)
 
 
+def _uchailc_with(params: UchailcParams) -> Callable[[int], LearningLaw]:
+    return lambda n: Uchailc(params, n)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the simulation, print the table, and write the JSON and the figure if asked."""
     parser = argparse.ArgumentParser(prog="python -m controller.experiments.paper_sim")
@@ -253,12 +267,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--iterations", type=int, default=100, help="iterations (default 100)")
     parser.add_argument("--json", type=Path, help="write median max |e| per iteration here")
     parser.add_argument("--plot", type=Path, help="draw the paper's Fig. 6 here")
+    parser.add_argument(
+        "--readings",
+        action="store_true",
+        help="also run UCHAILC with the printed (25) and (10) and with parts switched off",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.iterations < 1:
         parser.error("--seeds and --iterations must be positive")
 
     draws = np.stack([disturbances(seed, args.iterations) for seed in range(args.seeds)])
-    runs = {name: run_law(make(args.seeds), draws) for name, make in LAWS.items()}
+    laws = dict(LAWS)
+    if args.readings:
+        laws.update({name: _uchailc_with(params) for name, params in READINGS.items()})
+    runs = {name: run_law(make(args.seeds), draws) for name, make in laws.items()}
     floor = float(np.median(noise_floor(draws)))
     medians = {name: result.median for name, result in runs.items()}
     print(f"plant (44), reference (45): {args.seeds} seeds, {args.iterations} iterations")
