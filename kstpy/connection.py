@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import socket
 from collections import deque
 from collections.abc import Callable
@@ -105,6 +106,9 @@ class Connection(asyncio.Protocol):
         self._lines: deque[str] = deque()
         self._expected = 0
         self._line_waiter: asyncio.Future[str] | None = None
+        self._reply_deadline = math.inf
+        self._watchdog: asyncio.TimerHandle | None = None
+        self._watchdog_when = math.inf
         self._inflight = b""
         self._write_paused = False
         self._drain_waiter: asyncio.Future[None] | None = None
@@ -165,7 +169,8 @@ class Connection(asyncio.Protocol):
         KstStateError
             The connection had already failed or closed.
         """
-        deadline = self._loop.time() + timeout
+        loop = self._loop
+        deadline = loop.time() + timeout
         if self._state is _IDLE:
             self._state = _BUSY
         else:
@@ -174,7 +179,16 @@ class Connection(asyncio.Protocol):
             if precondition is not None:
                 precondition()
             self._begin(line, 1)
-            return await self._read_line(deadline)
+            # _read_line() inlined: this is the servo hot path.
+            waiter: asyncio.Future[str] = loop.create_future()
+            self._line_waiter = waiter
+            self._reply_deadline = deadline
+            if deadline < self._watchdog_when:
+                self._arm_watchdog(deadline)
+            try:
+                return await waiter
+            finally:
+                self._line_waiter = None
         except asyncio.CancelledError:
             self._cancelled_in_flight()
             raise
@@ -338,11 +352,12 @@ class Connection(asyncio.Protocol):
             raise KstStateError("no further reply line is expected for this request")
         waiter: asyncio.Future[str] = self._loop.create_future()
         self._line_waiter = waiter
-        timer = self._loop.call_at(deadline, self._on_reply_timeout)
+        self._reply_deadline = deadline
+        if deadline < self._watchdog_when:
+            self._arm_watchdog(deadline)
         try:
             return await waiter
         finally:
-            timer.cancel()
             self._line_waiter = None
 
     async def _drain(self, deadline: float) -> None:
@@ -354,6 +369,25 @@ class Connection(asyncio.Protocol):
         finally:
             timer.cancel()
             self._drain_waiter = None
+
+    def _arm_watchdog(self, when: float) -> None:
+        # One timer serves every reply deadline: arming costs a comparison per call, and the
+        # timer fires about once per timeout, re-arming itself for the pending deadline.
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+        self._watchdog = self._loop.call_at(when, self._on_watchdog)
+        self._watchdog_when = when
+
+    def _on_watchdog(self) -> None:
+        self._watchdog = None
+        self._watchdog_when = math.inf
+        waiter = self._line_waiter
+        if waiter is None or waiter.done():
+            return
+        if self._loop.time() >= self._reply_deadline:
+            self._on_reply_timeout()
+        else:
+            self._arm_watchdog(self._reply_deadline)
 
     def _on_reply_timeout(self) -> None:
         name = self._inflight.split(b"_", 1)[0].strip().decode("ascii", "replace")
@@ -393,6 +427,9 @@ class Connection(asyncio.Protocol):
                 lost.__cause__ = error
                 waiter.set_exception(lost)
         self._lines.clear()
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+            self._watchdog = None
         transport = self._transport
         if transport is not None and not transport.is_closing():
             if end:

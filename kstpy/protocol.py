@@ -390,14 +390,18 @@ def build(wire: str, values: Iterable[float] = ()) -> bytes:
     KstProtocolError
         For a wrong argument count or a non-finite value.
     """
-    cmd = command(wire)
+    cmd = BY_WIRE[wire]
     args = [float(v) for v in values]
     if cmd.n_args is None:
         if len(args) % 3 or len(args) > 21:
             raise KstProtocolError(f"{wire} takes up to 7 (joint, min, max) triples")
     elif len(args) != cmd.n_args:
         raise KstProtocolError(f"{wire} takes {cmd.n_args} numbers, got {len(args)}")
-    body = "".join(f"{format_request_number(v)}_" for v in args)
+    if not all(map(math.isfinite, args)):
+        for v in args:
+            format_request_number(v)
+    # The servo hot path: repr() is format_request_number() for finite values but -0.0.
+    body = "".join([(repr(v) if v else "0.0") + "_" for v in args])
     return f"{wire}{body}\n".encode("ascii")
 
 
@@ -502,6 +506,20 @@ def parse_values(line: str, count: int) -> tuple[float, ...]:
         If the line holds a word (``nak``, ``done``), another count, or a token
         that is not a number.
     """
+    tokens = line.split("_")
+    if tokens[-1] == "":
+        del tokens[-1]
+    if len(tokens) == count:
+        # The servo hot path: a finite float() result is text Double.parseDouble accepts
+        # (signs, digits, one point, an exponent, white space; "_" cannot occur). Anything
+        # else (NaN, Infinity, type suffixes, empty tokens, errors) takes the strict path.
+        try:
+            values = tuple(map(float, tokens))
+        except ValueError:
+            pass
+        else:
+            if all(map(math.isfinite, values)):
+                return values
     tokens = [t for t in line.strip().split("_") if t.strip() != ""]
     if len(tokens) != count:
         raise KstProtocolError(f"expected {count} numbers, got {len(tokens)}: {line[:80]!r}")
@@ -569,6 +587,14 @@ class LineSplitter:
 
     def feed(self, data: bytes) -> list[bytes]:
         """Add received bytes; return the complete, non-blank lines they finish."""
+        if (
+            not self._buffer
+            and not self._skipping
+            and 1 < len(data) <= self._max + 1
+            and data.find(b"\n") == len(data) - 1
+            and b"\r" not in data
+        ):
+            return [data[:-1]]  # one whole LF line: the common case of a reply
         lines: list[bytes] = []
         start = 0
         n = len(data)

@@ -328,7 +328,11 @@ class JointServo(ServoSession):
 
     async def step(self, q: ArrayLike, *, timeout: float | None = None) -> NDArray[np.float64]:
         """``jpJP_``: send the target, return the measured joint angles, shape (7,), rad."""
-        return await self._values(build("jpJP_", joint_values(q)), 7, timeout)
+        # _values() inlined: this is the servo hot path.
+        t = self._timeout if timeout is None else timeout
+        line = build("jpJP_", joint_values(q))
+        reply = await self._connection.request(line, t, self._require_active)
+        return parse_reply_values(self._connection, reply, 7)
 
     async def step_ack(self, q: ArrayLike, *, timeout: float | None = None) -> None:
         """``jp_``: send the target and wait for ``done``."""

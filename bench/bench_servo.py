@@ -1,0 +1,269 @@
+"""Servo round trips of kstpy against a plain blocking-socket client, and 30 Hz loop lateness.
+
+Starts the simulator (``python -m fake_robot``, kinematic arm) as a subprocess on a free loopback
+port, then:
+
+1. Round trips per second of the ``jpJP_`` exchange (send a joint target, read the 7 measured
+   joint angles) inside a joint DirectServo session, for three clients side by side, in
+   interleaved rounds against the same lockstep server:
+
+   * ``blocking``: a plain ``socket`` client (TCP_NODELAY, ``sendall``, ``recv`` until LF);
+   * ``kstpy/asyncio``: ``servo.step`` on the default asyncio event loop;
+   * ``kstpy/uvloop``: ``servo.step`` on uvloop.
+
+   All three use kstpy's codec (``build``, ``parse_values``), so only the I/O differs.
+
+2. The same three clients against a minimal constant-reply server (a forked blocking-socket
+   process), so that the clients' own cost is not hidden by the simulator's; the client CPU
+   time per round trip is printed as well.
+
+3. Lateness of a 30 Hz ``servo.step`` loop on absolute deadlines (tick k is due at
+   ``t0 + k / 30``; the loop sleeps until the deadline, never ``sleep(period)`` after work)
+   against a realtime-clock server: how late each tick woke (p50, p99, max), the round trip of
+   its step, and how many ticks overran into the next one; once on the default loop, once on
+   uvloop.
+
+Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 2000] [--rounds 5]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import multiprocessing
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import numpy as np
+import uvloop
+
+import kstpy
+from kstpy.models import load_model
+from kstpy.protocol import LineSplitter, build, format_values, parse_values
+
+PERIOD = 1.0 / 30.0
+HOST = "127.0.0.1"
+_LISTENING = "kst-fake-robot listening on "
+
+
+@contextmanager
+def simulator(clock: str) -> Iterator[int]:
+    """Run ``python -m fake_robot`` with a kinematic arm; yield its port."""
+    command = [sys.executable, "-m", "fake_robot", "--port", "0", "--arm", "kinematic"]
+    process = subprocess.Popen(
+        [*command, "--clock", clock],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        line = process.stdout.readline()
+        if not line.startswith(_LISTENING):
+            raise RuntimeError(f"simulator did not start: {line!r}")
+        yield int(line.rsplit(":", 1)[1])
+    finally:
+        process.terminate()
+        process.wait(10)
+
+
+def _serve_constant(listener: socket.socket) -> None:
+    """A minimal KST peer: ``done`` to everything but ``jpJP_``, fixed joints to that."""
+    joints = format_values(load_model().homes["tutorial"].tolist())
+    while True:
+        conn, _ = listener.accept()
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        splitter = LineSplitter()
+        with conn:
+            while data := conn.recv(65536):
+                for line in splitter.feed(data):
+                    if line.startswith(b"end"):
+                        break
+                    conn.sendall(joints if line.startswith(b"jpJP_") else b"done\n")
+
+
+@contextmanager
+def constant_server() -> Iterator[int]:
+    """Run :func:`_serve_constant` in a child process; yield its port."""
+    listener = socket.create_server((HOST, 0))
+    port = int(listener.getsockname()[1])
+    process = multiprocessing.get_context("fork").Process(
+        target=_serve_constant, args=(listener,), daemon=True
+    )
+    process.start()
+    listener.close()
+    try:
+        yield port
+    finally:
+        process.terminate()
+        process.join(10)
+
+
+def targets(n: int) -> list[np.ndarray]:
+    """A small sinusoid about the tutorial posture, rad."""
+    home = load_model().homes["tutorial"]
+    return [home + 0.02 * math.sin(2 * math.pi * k / 90) for k in range(n)]
+
+
+# --- round trips --------------------------------------------------------------------
+
+
+Rate = tuple[float, float]
+"""(round trips per second, client CPU seconds per round trip)."""
+
+
+def blocking_round_trips(port: int, qs: list[np.ndarray]) -> Rate:
+    """Round trips per second of a plain blocking-socket client doing ``jpJP_``."""
+    with socket.create_connection((HOST, port)) as sock:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        splitter = LineSplitter()
+
+        def exchange(line: bytes) -> str:
+            sock.sendall(line)
+            while True:
+                lines = splitter.feed(sock.recv(4096))
+                if lines:
+                    return lines[0].decode("ascii")
+
+        exchange(b"startDirectServoJoints\n")
+        start, cpu = time.perf_counter(), time.process_time()
+        for q in qs:
+            np.array(parse_values(exchange(build("jpJP_", q.tolist())), 7))
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+        exchange(b"stopDirectServoJoints\n")
+        sock.sendall(b"end\n")
+    return len(qs) / elapsed, cpu / len(qs)
+
+
+async def kstpy_round_trips(port: int, qs: list[np.ndarray]) -> Rate:
+    """Round trips per second of ``servo.step`` (``jpJP_``)."""
+    async with (
+        await kstpy.connect(HOST, port, settle_time=0.0) as robot,
+        robot.direct_servo_joints() as servo,
+    ):
+        start, cpu = time.perf_counter(), time.process_time()
+        for q in qs:
+            await servo.step(q)
+        elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
+    return len(qs) / elapsed, cpu / len(qs)
+
+
+def run_on(
+    loop_factory: Callable[[], asyncio.AbstractEventLoop], port: int, qs: list[np.ndarray]
+) -> Rate:
+    with asyncio.Runner(loop_factory=loop_factory) as runner:
+        return runner.run(kstpy_round_trips(port, qs))
+
+
+def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
+    """Interleaved rounds of the three clients against one server; print medians."""
+    qs = targets(n)
+    clients: dict[str, Callable[[], Rate]] = {
+        "blocking": lambda: blocking_round_trips(port, qs),
+        "kstpy/asyncio": lambda: run_on(asyncio.new_event_loop, port, qs),
+        "kstpy/uvloop": lambda: run_on(uvloop.new_event_loop, port, qs),
+    }
+    rates: dict[str, list[float]] = {name: [] for name in clients}
+    cpus: dict[str, list[float]] = {name: [] for name in clients}
+    for client in clients.values():
+        client()  # warm-up, discarded
+    for _ in range(rounds):
+        for name, client in clients.items():
+            rate, cpu = client()
+            rates[name].append(rate)
+            cpus[name].append(cpu)
+    print(f"jpJP_ round trips, {title}, {rounds} rounds x {n} (median, min..max):")
+    base = statistics.median(rates["blocking"])
+    for name, values in rates.items():
+        median = statistics.median(values)
+        cpu_us = statistics.median(cpus[name]) * 1e6
+        print(
+            f"  {name:14s} {median:7.0f} /s ({min(values):.0f}..{max(values):.0f})"
+            f" {1e6 / median:7.1f} us/round trip, client CPU {cpu_us:5.1f} us,"
+            f" {median / base:5.2f} x blocking"
+        )
+
+
+# --- 30 Hz lateness -----------------------------------------------------------------
+
+
+async def paced_loop(port: int, seconds: float) -> tuple[list[float], list[float], int]:
+    """A 30 Hz servo loop on absolute deadlines; returns (lateness, round trip, overruns)."""
+    loop = asyncio.get_running_loop()
+    n = round(seconds / PERIOD)
+    qs = targets(n)
+    lateness: list[float] = []
+    round_trips: list[float] = []
+    overruns = 0
+    async with (
+        await kstpy.connect(HOST, port) as robot,
+        robot.direct_servo_joints() as servo,
+    ):
+        t0 = loop.time() + PERIOD
+        for k, q in enumerate(qs):
+            deadline = t0 + k * PERIOD
+            delay = deadline - loop.time()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            woke = loop.time()
+            lateness.append(woke - deadline)
+            await servo.step(q)
+            done = loop.time()
+            round_trips.append(done - woke)
+            if done > deadline + PERIOD:
+                overruns += 1
+    return lateness, round_trips, overruns
+
+
+def percentile(values: list[float], p: float) -> float:
+    return float(np.percentile(np.asarray(values), p))
+
+
+def measure_lateness(
+    seconds: float, loop_name: str, loop_factory: Callable[[], asyncio.AbstractEventLoop]
+) -> None:
+    with simulator("realtime") as port, asyncio.Runner(loop_factory=loop_factory) as runner:
+        lateness, round_trips, overruns = runner.run(paced_loop(port, seconds))
+    ms = 1e3
+    print(
+        f"30 Hz servo.step loop, absolute deadlines, realtime simulator, {seconds:.0f} s, uvloop:"
+    )
+    print(
+        f"  wake lateness  p50 {percentile(lateness, 50) * ms:.3f} ms"
+        f"  p99 {percentile(lateness, 99) * ms:.3f} ms  max {max(lateness) * ms:.3f} ms"
+    )
+    print(
+        f"  step round trip p50 {percentile(round_trips, 50) * ms:.3f} ms"
+        f"  p99 {percentile(round_trips, 99) * ms:.3f} ms  max {max(round_trips) * ms:.3f} ms"
+    )
+    print(f"  ticks {len(lateness)}, overruns {overruns}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument(
+        "--seconds", type=float, default=60.0, help="30 Hz loop duration per loop, s (0: skip)"
+    )
+    parser.add_argument("--round-trips", type=int, default=2000, help="round trips per run")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per client")
+    args = parser.parse_args()
+    with simulator("lockstep") as port:
+        compare_round_trips("lockstep simulator", port, args.round_trips, args.rounds)
+    with constant_server() as port:
+        compare_round_trips("minimal constant server", port, args.round_trips, args.rounds)
+    if args.seconds > 0:
+        for name, factory in (
+            ("asyncio", asyncio.new_event_loop),
+            ("uvloop", uvloop.new_event_loop),
+        ):
+            measure_lateness(args.seconds, name, factory)
+
+
+if __name__ == "__main__":
+    main()
