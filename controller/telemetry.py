@@ -107,7 +107,9 @@ class TelemetryConfig:
     queue_size : int
         Items (ticks, iterations, events) held for the background thread; more are dropped.
     flush_period : float
-        s between two batches sent to Rerun (the live view's latency).
+        s between two batches sent to Rerun: the live view's added latency. Each batch costs
+        the viewer one chunk per entity (28 for 7 joints); at 1 s even a software-rendered
+        browser keeps up with 30 Hz (docs/observability.md), at 0.25 s it did not.
     """
 
     mode: str = "off"
@@ -117,7 +119,7 @@ class TelemetryConfig:
     grpc_port: int = 9876
     bind: str = "127.0.0.1"
     queue_size: int = 8192
-    flush_period: float = 0.1
+    flush_period: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

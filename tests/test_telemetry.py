@@ -6,6 +6,7 @@ import io
 import json
 import socket
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -78,8 +79,8 @@ def _chunks(path: Path, entity: str) -> list[pa.RecordBatch]:
     ]
 
 
-def _column(path: Path, entity: str, name: str) -> list[object]:
-    values: list[object] = []
+def _column(path: Path, entity: str, name: str) -> list[Any]:
+    values: list[Any] = []
     for batch in _chunks(path, entity):
         column = batch.column(name)
         if pa.types.is_duration(column.type):
