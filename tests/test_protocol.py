@@ -269,3 +269,34 @@ def test_unknown_and_near_miss_lines_dispatch_to_nothing(line: str) -> None:
 def test_every_command_with_a_values_reply_has_three_six_or_seven_values() -> None:
     counts = {c.reply_values for c in COMMANDS if c.reply is protocol.ReplyKind.VALUES}
     assert counts == {3, 6, 7}
+
+
+@pytest.mark.parametrize(
+    "line", ["inf_0.0_0.0_", "0.0_nan_0.0_", "0.0_0.0_infinity_", "1.0_ _2.0_"]
+)
+def test_python_only_number_words_are_refused_in_replies(line: str) -> None:
+    with pytest.raises(KstProtocolError):
+        parse_values(line, 3)
+
+
+def test_java_special_values_and_suffixes_parse_in_replies() -> None:
+    values = parse_values("NaN_-Infinity_1.5d_", 3)
+    assert math.isnan(values[0])
+    assert values[1:] == (-math.inf, 1.5)
+
+
+def test_runs_of_separators_merge_as_in_java() -> None:
+    assert parse_values("1.0__2.0_ 3.0 _", 3) == (1.0, 2.0, 3.0)
+
+
+@given(st.lists(st.floats(allow_nan=False), min_size=7, max_size=7))
+def test_numeric_replies_parse_back_exactly(values: list[float]) -> None:
+    line = protocol.format_values(values).decode().rstrip("\n")
+    assert parse_values(line, 7) == tuple(values)
+
+
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=7, max_size=7))
+def test_requests_parse_back_exactly(values: list[float]) -> None:
+    request = parse_request(build("jp_", values).decode().rstrip("\n"))
+    assert request is not None
+    assert request.values == tuple(0.0 if v == 0 else v for v in values)

@@ -142,3 +142,21 @@ async def test_reply_after_the_timeout_is_not_read_by_the_next_call(
     await asyncio.sleep(0.2)
     with pytest.raises(KstStateError):
         await robot.get_eef_moment()
+
+
+async def test_a_short_timeout_after_a_long_one_fires_on_time(server: ScriptedServer) -> None:
+    robot = await _robot(server)
+    await robot.get_joint_positions(timeout=30.0)
+    server.responder = lambda _line: None
+    with pytest.raises(KstTimeoutError):
+        await asyncio.wait_for(robot.get_joint_positions(timeout=0.2), 0.2 + GUARD)
+
+
+async def test_a_long_timeout_after_a_short_one_waits_its_full_time(
+    server: ScriptedServer,
+) -> None:
+    robot = await _robot(server)
+    await robot.get_joint_positions(timeout=0.1)
+    server.responder = table_responder({"getJointsPositions": [(0.4, b"1_1_1_1_1_1_1_\n")]})
+    assert (await robot.get_joint_positions(timeout=2.0)).tolist() == [1.0] * 7
+    await robot.close()
