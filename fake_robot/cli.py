@@ -236,16 +236,16 @@ async def serve(args: argparse.Namespace, arm: Arm, model: RobotModel) -> int:
         port=args.port,
         faithful=args.faithful,
     )
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(signum, stop.set)
     try:
         await server.start()
     except OSError as exc:
         print(f"kst-fake-robot: cannot listen on {args.host}:{args.port}: {exc}", file=sys.stderr)
         return 1
     print(f"kst-fake-robot listening on {args.host}:{server.port}", flush=True)
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(signum, stop.set)
     stopped = loop.create_task(stop.wait())
     terminated = loop.create_task(server.wait_terminated())
     await asyncio.wait({stopped, terminated}, return_when=asyncio.FIRST_COMPLETED)

@@ -11,6 +11,9 @@
   teardown. :func:`start_simulator_process` starts one with other arguments.
 """
 
+# Raw-client reads take a timeout per call, like the KST clients they imitate.
+# ruff: noqa: ASYNC109
+
 from __future__ import annotations
 
 import asyncio

@@ -10,8 +10,8 @@ from collections.abc import Awaitable, Callable
 
 import numpy as np
 import pytest
-
 from conftest import RawClient, StartFakeRobot, reply_numbers
+
 from fake_robot.frames import kuka_from_transform
 from fake_robot.motion import SHAPING_A, SHAPING_B
 from fake_robot.server import FakeRobotServer
@@ -107,7 +107,9 @@ async def test_a_servo_start_is_acknowledged_before_the_target_is_reset(
     assert reply_numbers(await client.request("getJointsPositions"))[0] > 0.05
 
 
-async def test_stop_while_idle_replies_done(fake_robot: FakeRobotServer, raw_client: Connect) -> None:
+async def test_stop_while_idle_replies_done(
+    fake_robot: FakeRobotServer, raw_client: Connect
+) -> None:
     client = await raw_client(fake_robot.port)
     assert await client.request("stopDirectServoJoints") == b"done\n"
     assert await client.probe()

@@ -10,8 +10,8 @@ from collections.abc import Awaitable, Callable
 
 import numpy as np
 import pytest
-
 from conftest import RawClient, reply_numbers
+
 from fake_robot.frames import kuka_from_transform, transform_from_kuka
 from fake_robot.server import FakeRobotServer
 from kstpy.kinematics import forward_kinematics
@@ -72,8 +72,18 @@ async def test_get_pin_replies_one_then_two_line_feeds_in_one_recv(client: RawCl
 
 @pytest.mark.parametrize(
     "command",
-    ["blueOn", "blueOff", "pin1on", "pin1off", "pin2on", "pin2off"]
-    + ["pin11on", "pin11off", "pin12on", "pin12off"],
+    [
+        "blueOn",
+        "blueOff",
+        "pin1on",
+        "pin1off",
+        "pin2on",
+        "pin2off",
+        "pin11on",
+        "pin11off",
+        "pin12on",
+        "pin12off",
+    ],
 )
 async def test_an_output_setter_replies_done(client: RawClient, command: str) -> None:
     assert await client.request(command) == b"done\n"
