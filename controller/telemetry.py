@@ -342,7 +342,12 @@ class Telemetry:
             sinks.append(rr.GrpcSink(url))
             self._viewer_url = url
         elif config.mode == "spawn":
-            rr.spawn(port=config.grpc_port, connect=False, executable_path=str(_rerun_cli()))
+            rr.spawn(
+                port=config.grpc_port,
+                connect=False,
+                executable_path=str(_rerun_cli()),
+                recording=recording,
+            )
             url = f"rerun+http://127.0.0.1:{config.grpc_port}/proxy"
             sinks.append(rr.GrpcSink(url))
             self._viewer_url = url
@@ -439,9 +444,14 @@ class Telemetry:
 
     def _shut_recording(self) -> None:
         recording, self._recording = self._recording, None
-        if recording is not None:
-            recording.flush(timeout_sec=5.0)
-            recording.disconnect()
+        if recording is None:
+            return
+        try:
+            recording.flush(timeout_sec=3.0)
+        except RuntimeError as exc:
+            # A viewer that went away: what it did not receive is lost, the file sink is not.
+            log.warning("telemetry.flush_incomplete", error=str(exc))
+        recording.disconnect()
 
     # --- the consumer side: the background thread ------------------------------------------
 
