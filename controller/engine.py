@@ -74,7 +74,9 @@ class IterationStopped(IterationAborted):
 
 
 class _Servo(Protocol):
-    async def step(self, q_target: NDArray[np.float64]) -> NDArray[np.float64]: ...
+    async def step(
+        self, q_target: NDArray[np.float64], *, timeout: float | None = None
+    ) -> NDArray[np.float64]: ...
 
 
 @dataclass(frozen=True)
@@ -236,8 +238,8 @@ class IterationEngine:
         self, servo: _Servo, target: NDArray[np.float64], t: int
     ) -> NDArray[np.float64]:
         try:
-            return await asyncio.wait_for(servo.step(target), self.reply_timeout)
-        except (TimeoutError, KstTimeoutError) as exc:
+            return await servo.step(target, timeout=self.reply_timeout)
+        except KstTimeoutError as exc:
             raise IterationAborted(
                 f"servo reply later than {self.reply_timeout * 1e3:.0f} ms at tick {t}", tick=t
             ) from exc

@@ -366,7 +366,7 @@ class Daemon:
                 port=self.config.robot.port,
                 timeout=self.config.robot.reply_timeout,
                 motion_timeout=self.config.robot.motion_timeout,
-                servo_settle=self.config.robot.servo_settle,
+                settle_time=self.config.robot.servo_settle,
             )
         return self._robot
 
@@ -637,7 +637,7 @@ def report_theorems(config: Config) -> None:
     from controller.laws import check_theorems
 
     params = config.laws.get("uchailc", {})
-    for condition in check_theorems(params).conditions:
+    for condition in check_theorems(params, warn=False).conditions:
         level = log.info if condition.holds else log.warning
         level("config.theorem", name=condition.name, holds=condition.holds, detail=condition.detail)
 
