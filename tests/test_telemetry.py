@@ -254,3 +254,25 @@ def test_serve_on_a_busy_grpc_port_fails_start_with_the_port(model: RobotModel) 
 def test_config_refuses_unusable_values(fields: dict[str, object], message: str) -> None:
     with pytest.raises(TelemetryConfigError, match=message):
         TelemetryConfig(**fields)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+def test_close_with_the_viewer_gone_logs_and_returns(model: RobotModel) -> None:
+    """About 8 s: the 3 s flush timeout, then Rerun's own 5 s wait for a connection."""
+    stream = io.StringIO()
+    configure_logging("info", json=True, stream=stream)
+    config = TelemetryConfig(mode="connect", url=f"rerun+http://127.0.0.1:{_free_port()}/proxy")
+    telemetry = Telemetry(config, model=model, recording_id="gone")
+    telemetry.start()
+    telemetry.tick(0, 0, np.zeros(7), np.zeros(7), 0.0)
+    telemetry.close()
+    events = [json.loads(line)["event"] for line in stream.getvalue().splitlines()]
+    assert "telemetry.flush_incomplete" in events
+    assert events[-1] == "telemetry.closed"
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port: int = probe.getsockname()[1]
+        return port
