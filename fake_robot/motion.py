@@ -19,9 +19,11 @@ servo destination, :meth:`fake_robot.arm.Arm.step`):
   circles (:func:`plan_cartesian`) have waypoints from inverse kinematics along the TCP path.
 * :class:`HoldPosition`: standstill.
 
-Every set-point is clamped to the joint range and every servo step to the joint velocity limit,
-so no law can command the arm out of its datasheet envelope; non-finite targets pass through (the
-arm refuses them, which the server turns into the Sunrise behaviour of a dying servo).
+Every servo step is limited to the joint velocity limit. Targets inside the joint range keep
+every set-point inside it (the server refuses other targets in its default mode); the velocity
+integrator clamps its position to the range. Non-finite or out-of-range targets (faithful mode)
+lead to set-points the arm refuses, which the server turns into the Sunrise behaviour of a dying
+servo.
 
 Per-step work is vectorised numpy on (7,) arrays allocated once per law.
 """
@@ -150,12 +152,15 @@ class ServoTracker:
 
     Every step: ``dest = q_m + s(target - q_m)`` (shaped, KST joint servo) or ``dest = target``
     (raw, Cartesian servo and impedance mode); the set-point moves ``dt / horizon`` of the way
-    to ``dest``, by at most ``speed_fraction * velocity_max * dt``, and stays in the joint range.
+    to ``dest``, by at most ``speed_fraction * velocity_max * dt``. A target inside the joint
+    range keeps the set-point inside it (each step moves toward a point between the measured
+    posture and the target); one outside it leads the set-point out, which the arm refuses, as
+    Sunrise faults a servo whose destination leaves the range.
 
     Parameters
     ----------
     model : RobotModel
-        Joint range and velocity limits.
+        Joint velocity limits.
     target : ndarray, shape (7,), rad
         The target register; the tracker reads it every step and never writes it, so the
         server's writes to it take effect at the next step.
@@ -164,7 +169,7 @@ class ServoTracker:
     dt : float, s
         Physics step.
     shaped : bool
-        Apply :func:`step_shaping` to the error.
+        Apply the step shaping (:func:`step_shaping`) to the error.
     horizon_s : float, s
         Minimum trajectory execution time, the smoothing horizon (>= ``dt``).
     speed_fraction : float
@@ -184,31 +189,40 @@ class ServoTracker:
     ) -> None:
         self.target = target
         self._shaped = shaped
+        gain = min(1.0, dt / horizon_s)
         self._sp = np.array(q_start, dtype=np.float64)
-        self._gain = np.full(7, min(1.0, dt / horizon_s))
+        # Constants as (7,) arrays: numpy is faster with an array operand than a Python float.
+        self._gain = np.full(7, gain)
+        self._neg_inv_b2 = np.full(7, _NEG_INV_B2)
+        self._gain_a = np.full(7, gain * SHAPING_A)
+        self._neg_gain_a = -self._gain_a
         self._step_max = model.velocity_max * (speed_fraction * dt)
         self._step_min = -self._step_max
-        self._low = model.position_min
-        self._high = model.position_max
         self._e = np.empty(7)
         self._u = np.empty(7)
 
     def setpoint(self, q_measured: NDArray[np.float64]) -> NDArray[np.float64]:
         """Next set-point, shape (7,), rad."""
-        u = self._u
+        e, u, sp = self._e, self._u, self._sp
         if self._shaped:
-            np.subtract(self.target, q_measured, out=self._e)
-            step_shaping(self._e, out=u)  # eq. dest = q_m + s(e), reference 4.4
-            np.add(u, q_measured, out=u)
+            # u = gain (dest - sp) = gain s(e) + gain (q_m - sp), dest = q_m + s(e) (reference
+            # 4.4), with gain s(e) = sign(e) gain a (1 - exp(-(e/b)^2)).
+            np.subtract(self.target, q_measured, out=e)
+            np.multiply(e, e, out=u)
+            np.multiply(u, self._neg_inv_b2, out=u)
+            np.exp(u, out=u)
+            np.multiply(u, self._neg_gain_a, out=u)
+            np.add(u, self._gain_a, out=u)
+            np.copysign(u, e, out=u)
+            np.subtract(q_measured, sp, out=e)
+            np.multiply(e, self._gain, out=e)
+            np.add(u, e, out=u)
         else:
-            np.copyto(u, self.target)
-        np.subtract(u, self._sp, out=u)
-        np.multiply(u, self._gain, out=u)
+            np.subtract(self.target, sp, out=u)
+            np.multiply(u, self._gain, out=u)
         np.minimum(u, self._step_max, out=u)
         np.maximum(u, self._step_min, out=u)
-        np.add(self._sp, u, out=self._sp)
-        np.minimum(self._sp, self._high, out=self._sp)
-        return np.maximum(self._sp, self._low, out=self._sp)
+        return np.add(sp, u, out=sp)
 
 
 class VelocityIntegrator:

@@ -1,0 +1,130 @@
+"""Speed of the simulator: per-step cost of the set-point laws and a 60 s lockstep servo session.
+
+1. Per physics step (1 ms of simulated time), in-process, no sockets: the joint DirectServo law
+   (:class:`fake_robot.motion.ServoTracker`, step shaping), the kinematic arm's step, and the
+   whole :class:`fake_robot.clock.Physics` step with each arm (kinematic, and the Pinocchio arm
+   with a patient when ``fake_robot.dynamics`` is installed).
+2. A 60 s joint servo session on the lockstep clock through kstpy over loopback TCP: the
+   simulator runs as a subprocess (``python -m fake_robot --clock lockstep``, uvloop), the client
+   starts ``direct_servo_joints()`` and sends 1800 ``jpJP_`` samples of a sine on every joint
+   (1/30 s each, 60 000 physics steps). Prints the wall time and the speed-up over real time.
+
+Run: ``.venv/bin/python bench/bench_fake_robot.py [--seconds 60] [--arms kinematic,dynamic]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib.util
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import numpy as np
+
+import kstpy
+from fake_robot.arm import Arm, KinematicArm
+from fake_robot.clock import Physics
+from fake_robot.motion import ServoTracker
+from kstpy.models import load_model
+
+PERIOD = 1.0 / 30.0
+HOST = "127.0.0.1"
+MODEL = load_model()
+REHAB = np.array(MODEL.homes["rehab"])
+
+
+def per_step_us(function: object, steps: int) -> float:
+    assert callable(function)
+    start = time.perf_counter()
+    for _ in range(steps):
+        function()
+    return (time.perf_counter() - start) / steps * 1e6
+
+
+def make_arm(kind: str) -> Arm:
+    if kind == "kinematic":
+        arm: Arm = KinematicArm(MODEL)
+    else:
+        from fake_robot.dynamics import PinocchioArm
+        from fake_robot.patient import Patient, patient_preset
+
+        arm = PinocchioArm(MODEL, patient=Patient(patient_preset("stroke-mild"), seed=1))
+    arm.reset(REHAB)
+    return arm
+
+
+def bench_steps(arms: list[str], steps: int) -> None:
+    target = REHAB + 0.05
+    law = ServoTracker(MODEL, target, REHAB, 1e-3, shaped=True)
+    q = REHAB.copy()
+    print(
+        f"ServoTracker.setpoint (shaped)      {per_step_us(lambda: law.setpoint(q), steps):6.2f} us"
+    )
+    for kind in arms:
+        arm = make_arm(kind)
+        print(f"{kind + ' arm.step':36s}{per_step_us(lambda: arm.step(REHAB), steps):6.2f} us")
+        arm.reset(REHAB)
+        physics = Physics(arm)
+        physics.law = ServoTracker(MODEL, target, REHAB, 1e-3, shaped=True)
+        start = time.perf_counter()
+        physics.advance(steps)
+        elapsed = (time.perf_counter() - start) / steps * 1e6
+        print(f"{'Physics.advance, ' + kind:36s}{elapsed:6.2f} us")
+
+
+@contextmanager
+def simulator(arm: str) -> Iterator[int]:
+    command = [sys.executable, "-m", "fake_robot", "--port", "0", "--clock", "lockstep"]
+    command += ["--arm", arm, "--patient", "stroke-mild" if arm == "dynamic" else "none"]
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
+    try:
+        assert process.stdout is not None
+        line = process.stdout.readline()
+        yield int(line.rsplit(":", 1)[1])
+    finally:
+        process.terminate()
+        process.wait(10)
+
+
+async def servo_session(port: int, samples: int) -> float:
+    async with await kstpy.connect(HOST, port, timeout=5.0, settle_time=0.0) as robot:
+        q0 = await robot.get_joint_positions()
+        amplitude = np.full(7, 0.2)
+        start = time.perf_counter()
+        async with robot.direct_servo_joints(settle_time=0.0) as servo:
+            for k in range(samples):
+                await servo.step(q0 + amplitude * np.sin(2 * np.pi * 0.25 * k * PERIOD))
+        return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="simulated session length")
+    parser.add_argument("--steps", type=int, default=20000, help="physics steps per figure")
+    default_arms = (
+        "kinematic,dynamic" if importlib.util.find_spec("fake_robot.dynamics") else "kinematic"
+    )
+    parser.add_argument("--arms", default=default_arms)
+    args = parser.parse_args()
+    arms = args.arms.split(",")
+    print(f"--- per physics step ({args.steps} steps)")
+    bench_steps(arms, args.steps)
+    samples = round(args.seconds / PERIOD)
+    print(f"--- {args.seconds:.0f} s lockstep servo session, {samples} jpJP_ samples via kstpy/TCP")
+    for arm in arms:
+        with simulator(arm) as port:
+            wall = asyncio.run(servo_session(port, samples))
+        print(
+            f"{arm:10s} wall {wall:6.2f} s  {wall / samples * 1e6:7.0f} us/sample  "
+            f"{args.seconds / wall:6.1f}x real time"
+        )
+
+
+if __name__ == "__main__":
+    main()
