@@ -30,10 +30,6 @@ The glue is a plain :class:`asyncio.Protocol` (no streams), the socket has
 ``TCP_NODELAY`` set, and the class works on any event loop, including uvloop.
 """
 
-# Per-call timeout parameters are the API contract (DESIGN.md section 3), as in asyncpg: the
-# deadline also bounds the wait for the connection and decides whether a timeout fails it.
-# ruff: noqa: ASYNC109
-
 from __future__ import annotations
 
 import asyncio

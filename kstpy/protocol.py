@@ -391,7 +391,7 @@ def build(wire: str, values: Iterable[float] = ()) -> bytes:
         For a wrong argument count or a non-finite value.
     """
     cmd = BY_WIRE[wire]
-    args = [float(v) for v in values]
+    args = [float(v) + 0.0 for v in values]  # + 0.0 turns -0.0 into 0.0
     if cmd.n_args is None:
         if len(args) % 3 or len(args) > 21:
             raise KstProtocolError(f"{wire} takes up to 7 (joint, min, max) triples")
@@ -400,8 +400,8 @@ def build(wire: str, values: Iterable[float] = ()) -> bytes:
     if not all(map(math.isfinite, args)):
         for v in args:
             format_request_number(v)
-    # The servo hot path: repr() is format_request_number() for finite values but -0.0.
-    body = "".join([(repr(v) if v else "0.0") + "_" for v in args])
+    # The servo hot path: %r is format_request_number() for finite values other than -0.0.
+    body = "%r_" * len(args) % tuple(args)
     return f"{wire}{body}\n".encode("ascii")
 
 

@@ -31,10 +31,6 @@ sections 5 and 9):
   at full precision (the MATLAB circle rounds angles to 0.01 rad).
 """
 
-# Per-call timeout parameters are the API contract (DESIGN.md section 3), as in asyncpg: the
-# deadline also bounds the wait for the connection and decides whether a timeout fails it.
-# ruff: noqa: ASYNC109
-
 from __future__ import annotations
 
 from collections.abc import Sequence

@@ -38,10 +38,6 @@ Decisions, each against a real-server or real-client quirk (reference sections
   velocity mode is open loop and keeps the last velocity until told otherwise.
 """
 
-# Per-call timeout parameters are the API contract (DESIGN.md section 3), as in asyncpg: the
-# deadline also bounds the wait for the connection and decides whether a timeout fails it.
-# ruff: noqa: ASYNC109
-
 from __future__ import annotations
 
 import asyncio
@@ -87,7 +83,8 @@ def joint_values(values: ArrayLike, name: str = "q") -> tuple[float, ...]:
     array = np.asarray(values, dtype=float)
     if array.shape != (_N_JOINTS,):
         raise ValueError(f"{name} must have shape (7,), got {array.shape}")
-    return tuple(array.tolist())
+    values_list: list[float] = array.tolist()
+    return tuple(values_list)
 
 
 def pose_values(pose: PoseLike, name: str = "pose") -> tuple[float, ...]:
