@@ -58,8 +58,8 @@ async def test_step_sends_jpjp_and_returns_the_measured_joints(
 
 async def test_every_joint_feedback_variant(server: ScriptedServer, robot: kstpy.Robot) -> None:
     async with robot.direct_servo_joints() as servo:
-        assert await servo.step_ack(Q) is None
-        assert await servo.send(Q) is None
+        await servo.step_ack(Q)
+        await servo.send(Q)
         assert (await servo.step_external_torques(Q)).shape == (7,)
         assert (await servo.step_measured_torques(Q)).shape == (7,)
         assert await servo.step_eef_pose(Q) == Pose(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)

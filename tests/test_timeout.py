@@ -30,9 +30,10 @@ async def server() -> AsyncIterator[ScriptedServer]:
         yield s
 
 
-async def _robot(server: ScriptedServer, **options: float) -> kstpy.Robot:
-    defaults = {"timeout": 0.2, "settle_time": 0.0}
-    return await kstpy.connect("127.0.0.1", server.port, **{**defaults, **options})
+async def _robot(server: ScriptedServer, motion_timeout: float = 60.0) -> kstpy.Robot:
+    return await kstpy.connect(
+        "127.0.0.1", server.port, timeout=0.2, motion_timeout=motion_timeout, settle_time=0.0
+    )
 
 
 async def test_a_missing_reply_times_out(server: ScriptedServer) -> None:
