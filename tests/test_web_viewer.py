@@ -53,16 +53,19 @@ class _DevTools:
     def __init__(self, profile: Path) -> None:
         to_browser_r, self._to_browser = os.pipe()
         self._from_browser, from_browser_w = os.pipe()
-
-        def _pipes_on_3_and_4() -> None:
-            # Move both ends above 9 first, so that dup2 cannot clobber one with the other.
-            read_end = fcntl.fcntl(to_browser_r, fcntl.F_DUPFD, 10)
-            write_end = fcntl.fcntl(from_browser_w, fcntl.F_DUPFD, 10)
-            os.dup2(read_end, 3)
-            os.dup2(write_end, 4)
-
+        # Chromium reads the pipe on fd 3 and writes on fd 4. Bash moves the two ends there
+        # just before exec (no preexec_fn, which is unsafe with Rerun's threads running); both
+        # ends are first copied above 9 so that they cannot be 3 or 4 already.
+        read_end = fcntl.fcntl(to_browser_r, fcntl.F_DUPFD, 10)
+        write_end = fcntl.fcntl(from_browser_w, fcntl.F_DUPFD, 10)
+        for fd in (to_browser_r, from_browser_w):
+            os.close(fd)
+        redirect = f'exec "$0" "$@" 3<&{read_end} 4>&{write_end}'
         self._process = subprocess.Popen(
             [
+                "/bin/bash",
+                "-c",
+                redirect,
                 str(CHROMIUM),
                 "--headless",
                 "--no-sandbox",
@@ -79,14 +82,13 @@ class _DevTools:
                 "--remote-debugging-pipe",
                 "about:blank",
             ],
-            pass_fds=(3, 4),
-            preexec_fn=_pipes_on_3_and_4,
+            pass_fds=(read_end, write_end),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
-        os.close(to_browser_r)
-        os.close(from_browser_w)
+        os.close(read_end)
+        os.close(write_end)
         self._buffer = b""
         self._next_id = 0
         self.events: list[dict[str, Any]] = []
