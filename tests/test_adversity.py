@@ -63,35 +63,42 @@ async def assert_unusable(robot: kstpy.Robot) -> None:
         await robot.get_joint_positions()
 
 
-# --- benign faults: invisible -------------------------------------------------------
+# --- benign faults: invisible (with a generous timeout: they only cost time) ------------
+
+BENIGN_TIMEOUT = 3.0
 
 
 async def test_replies_written_one_byte_at_a_time_are_read_whole(rig: Rig) -> None:
+    rig.robot.timeout = BENIGN_TIMEOUT
     rig.proxy.to_client = Faults(split=1, split_gap=0.001)
     assert (await rig.robot.get_joint_positions()).tolist() == JOINTS
     assert await rig.robot.get_input_pin(10) is True
 
 
 async def test_requests_written_one_byte_at_a_time_reach_the_server(rig: Rig) -> None:
+    rig.robot.timeout = BENIGN_TIMEOUT
     rig.proxy.to_server = Faults(split=1, split_gap=0.001)
     await rig.robot.move_ptp_joints(np.zeros(7), 0.2)
     assert rig.server.received == ["jRelVel_0.2_", "jp_0.0_0.0_0.0_0.0_0.0_0.0_0.0_", "doPTPinJS"]
 
 
 async def test_an_acknowledgement_coalesced_with_its_completion_is_read(rig: Rig) -> None:
+    rig.robot.timeout = BENIGN_TIMEOUT
     rig.proxy.to_client = Faults(coalesce=2, coalesce_window=0.1)
-    async with rig.robot.connection.transaction(TIMEOUT) as tr:
-        await tr.request(b"doPTPinJS\n", TIMEOUT, lines=2)
-        assert await tr.read_line(TIMEOUT) == "done"
+    async with rig.robot.connection.transaction(BENIGN_TIMEOUT) as tr:
+        await tr.request(b"doPTPinJS\n", BENIGN_TIMEOUT, lines=2)
+        assert await tr.read_line(BENIGN_TIMEOUT) == "done"
 
 
 async def test_a_ptp_motion_survives_coalesced_replies(rig: Rig) -> None:
+    rig.robot.timeout = BENIGN_TIMEOUT
     rig.proxy.to_client = Faults(coalesce=2, coalesce_window=0.05)
     await guarded(rig.robot.move_ptp_joints(np.zeros(7), 0.2), 2.0)
     assert rig.robot.connection.state is ConnectionState.IDLE
 
 
 async def test_bytes_dripping_within_the_timeout_arrive(rig: Rig) -> None:
+    rig.robot.timeout = BENIGN_TIMEOUT
     rig.proxy.to_client = Faults(drip=0.002)
     assert (await rig.robot.get_eef_force()).tolist() == [1.0, 2.0, 3.0]
 
@@ -163,7 +170,7 @@ async def test_numbers_where_done_belongs_are_a_protocol_error(rig: Rig) -> None
 async def test_a_duplicated_reply_fails_the_connection_before_the_next_call(rig: Rig) -> None:
     rig.proxy.to_client = Faults(garble=lambda _i, line: line + line)
     assert (await rig.robot.get_joint_positions()).tolist() == JOINTS
-    await asyncio.sleep(0.05)
+    await asyncio.wait_for(asyncio.shield(rig.robot.connection._closed), GUARD)
     with pytest.raises(KstStateError) as info:
         await rig.robot.get_joint_positions()
     assert isinstance(info.value.__cause__, KstProtocolError)

@@ -39,6 +39,12 @@ async def conn(server: ScriptedServer) -> AsyncIterator[Connection]:
     await c.close()
 
 
+async def until_failed(c: Connection, budget: float = 2.0) -> None:
+    """Wait until a connection that fails on a line still to arrive has closed its socket."""
+    await asyncio.wait_for(asyncio.shield(c._closed), budget)
+    assert c.state is ConnectionState.FAILED
+
+
 def answer(reply: Reply) -> Callable[[str], Reply]:
     return lambda _line: reply
 
@@ -152,8 +158,7 @@ async def test_an_unsolicited_line_fails_the_connection(server: ScriptedServer) 
     server.responder = answer(b"done\ndone\n")
     c = await _connect(server)
     assert await c.request(b"blueOn\n", 1.0) == "done"
-    await asyncio.sleep(0.05)
-    assert c.state is ConnectionState.FAILED
+    await until_failed(c)
     with pytest.raises(KstStateError) as info:
         await c.request(b"blueOn\n", 1.0)
     assert isinstance(info.value.__cause__, KstProtocolError)
@@ -233,8 +238,7 @@ async def test_an_unread_reply_line_fails_the_connection(server: ScriptedServer)
     c = await _connect(server)
     async with c.transaction(1.0) as tr:
         await tr.request(b"doPTPinJS\n", 1.0, lines=2)
-        await asyncio.sleep(0.05)
-    assert c.state is ConnectionState.FAILED
+    await until_failed(c)
 
 
 async def test_connect_to_a_closed_port_raises_connect_error() -> None:
