@@ -148,7 +148,7 @@ def _shows_the_viewer(png: bytes) -> bool:
 
 @pytest.fixture
 def live_session(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Telemetry]:
-    """A serve-mode session fed by a loop of its own at about 30 Hz until the test ends."""
+    """A serve-mode session fed by a loop of its own at about 30 Hz, 1 s iterations."""
     monkeypatch.setenv("XDG_CONFIG_HOME", str(tmp_path / "xdg-config"))
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "xdg-data"))
     model = load_model()
@@ -162,13 +162,13 @@ def live_session(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Te
     def control_loop() -> None:
         n = 0
         while not stop.is_set():
-            k, i = divmod(n, 90)
-            desired = home + 0.4 * np.sin(2 * np.pi * i / 90 + np.arange(7))
-            measured = desired + 0.02 * np.exp(-k) * np.cos(i / 9)
+            k, i = divmod(n, 30)
+            desired = home + 0.4 * np.sin(2 * np.pi * i / 30 + np.arange(7))
+            measured = desired + 0.02 * np.exp(-k / 3) * np.cos(i / 3)
             telemetry.tick(k, i, desired, measured, n / 30)
-            if i == 89:
-                telemetry.iteration(k, {"max_abs_error_rad": [0.02 * np.exp(-k)] * 7})
-                telemetry.event("iteration.finished", k=k, max_abs_error_rad=0.02 * np.exp(-k))
+            if i == 29:
+                telemetry.iteration(k, {"max_abs_error_rad": [0.02 * np.exp(-k / 3)] * 7})
+                telemetry.event("iteration.finished", k=k, max_abs_error_rad=0.02 * np.exp(-k / 3))
             n += 1
             stop.wait(1 / 30)
 
