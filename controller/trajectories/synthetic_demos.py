@@ -46,36 +46,40 @@ DEFAULT_SEED = 20240917
 
 
 @dataclass(frozen=True)
+class _KeyPose:
+    """A pose the hand moves to; ``place`` says whose offset applies (rest, cup or mouth)."""
+
+    place: str
+    position: tuple[float, float, float]  # m, capture frame
+    angles: tuple[float, float, float]  # rad, (alpha, beta, gamma)
+
+
+@dataclass(frozen=True)
 class _Phase:
-    """One movement: duration, key pose reached at its end, and the path's bulge at mid-way."""
+    """One movement: its duration, the key pose reached at its end, the bulge at mid-way."""
 
     name: str
     duration: float  # s
-    position: tuple[float, float, float]  # m, capture frame
-    angles: tuple[float, float, float]  # rad, (alpha, beta, gamma)
-    bulge: tuple[float, float, float]  # m, displacement at mid-segment
+    target: _KeyPose
+    bulge: tuple[float, float, float]  # m, path displacement at mid-segment
 
 
-_REST_POSITION = (0.12, -0.06, 0.05)
-_REST_ANGLES = (0.0, 0.0, 0.0)
-_CUP = (0.27, -0.01, 0.06)
-_CUP_ANGLES = (0.0, 0.05, 0.20)
-_MOUTH = (0.08, 0.07, 0.28)
-_MOUTH_ANGLES = (-0.30, 0.08, 0.60)
-_SIP = (0.075, 0.07, 0.29)
-_SIP_ANGLES = (-0.60, 0.10, 0.65)
+_REST = _KeyPose("rest", (0.12, -0.06, 0.05), (0.0, 0.0, 0.0))
+_CUP = _KeyPose("cup", (0.27, -0.01, 0.06), (0.0, 0.05, 0.20))
+_MOUTH = _KeyPose("mouth", (0.08, 0.07, 0.28), (-0.30, 0.08, 0.60))
+_SIP = _KeyPose("mouth", (0.075, 0.07, 0.29), (-0.60, 0.10, 0.65))
 
 _PHASES: tuple[_Phase, ...] = (
-    _Phase("rest", 0.30, _REST_POSITION, _REST_ANGLES, (0.0, 0.0, 0.0)),
-    _Phase("reach", 1.50, _CUP, _CUP_ANGLES, (0.0, -0.015, 0.02)),
-    _Phase("grasp", 0.25, _CUP, _CUP_ANGLES, (0.0, 0.0, 0.0)),
-    _Phase("lift", 2.10, _MOUTH, _MOUTH_ANGLES, (0.02, -0.02, 0.03)),
-    _Phase("tilt", 0.50, _SIP, _SIP_ANGLES, (0.0, 0.0, 0.0)),
-    _Phase("untilt", 0.50, _MOUTH, _MOUTH_ANGLES, (0.0, 0.0, 0.0)),
-    _Phase("lower", 2.00, _CUP, _CUP_ANGLES, (0.02, -0.015, 0.02)),
-    _Phase("release", 0.20, _CUP, _CUP_ANGLES, (0.0, 0.0, 0.0)),
-    _Phase("return", 1.35, _REST_POSITION, _REST_ANGLES, (0.0, 0.01, 0.01)),
-    _Phase("rest", 0.30, _REST_POSITION, _REST_ANGLES, (0.0, 0.0, 0.0)),
+    _Phase("rest", 0.30, _REST, (0.0, 0.0, 0.0)),
+    _Phase("reach", 1.50, _CUP, (0.0, -0.015, 0.02)),
+    _Phase("grasp", 0.25, _CUP, (0.0, 0.0, 0.0)),
+    _Phase("lift", 2.10, _MOUTH, (0.02, -0.02, 0.03)),
+    _Phase("tilt", 0.50, _SIP, (0.0, 0.0, 0.0)),
+    _Phase("untilt", 0.50, _MOUTH, (0.0, 0.0, 0.0)),
+    _Phase("lower", 2.00, _CUP, (0.02, -0.015, 0.02)),
+    _Phase("release", 0.20, _CUP, (0.0, 0.0, 0.0)),
+    _Phase("return", 1.35, _REST, (0.0, 0.01, 0.01)),
+    _Phase("rest", 0.30, _REST, (0.0, 0.0, 0.0)),
 )
 
 
@@ -111,19 +115,15 @@ def _draw_person(rng: np.random.Generator, size: float) -> _Person:
     )
 
 
-def _key_pose(phase: _Phase, person: _Person, trial: _Person) -> NDArray[np.float64]:
-    rest = np.array(_REST_POSITION)
-    position = np.array(phase.position)
-    if phase.position != _REST_POSITION:
-        moving_to_mouth = phase.position[2] > 0.2
-        offset = (
-            (person.mouth_offset + trial.mouth_offset)
-            if moving_to_mouth
-            else (person.cup_offset + trial.cup_offset)
-        )
-        position = rest + person.scale * trial.scale * (position - rest) + offset
-    angles = np.array(phase.angles) * person.tilt_gain * trial.tilt_gain
-    if phase.angles != _REST_ANGLES:
+def _key_pose(key: _KeyPose, person: _Person, trial: _Person) -> NDArray[np.float64]:
+    """The key pose as this person reaches it in this trial: (alpha, beta, gamma, px, py, pz)."""
+    rest = np.array(_REST.position)
+    position = np.array(key.position)
+    angles = np.array(key.angles) * person.tilt_gain * trial.tilt_gain
+    if key.place != "rest":
+        offsets = {"cup": person.cup_offset + trial.cup_offset}
+        offsets["mouth"] = person.mouth_offset + trial.mouth_offset
+        position = rest + person.scale * trial.scale * (position - rest) + offsets[key.place]
         angles = angles + person.angle_offset + trial.angle_offset
     return np.concatenate([angles, position])
 
@@ -150,10 +150,10 @@ def _demonstration(
     ends = np.cumsum(durations) * duration / durations.sum()
     starts = np.concatenate([[0.0], ends[:-1]])
     t = np.arange(round(duration * rate) + 1) / rate
-    previous = _key_pose(_PHASES[0], person, trial)
+    previous = _key_pose(_PHASES[0].target, person, trial)
     pose = np.repeat(previous[None, :], t.size, axis=0)
     for phase, start, end in zip(_PHASES, starts, ends, strict=True):
-        target = _key_pose(phase, person, trial)
+        target = _key_pose(phase.target, person, trial)
         tau = (t - start) / (end - start)
         active = t >= start
         progress = minimum_jerk(tau[active])[:, None]
