@@ -37,7 +37,7 @@ import os
 import re
 import secrets
 import shutil
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -611,6 +611,8 @@ class RunStore:
     Parameters
     ----------
     state_dir : Path
+    now : callable returning an aware datetime, optional
+        Clock for run ids and ``created`` (UTC now by default).
 
     Raises
     ------
@@ -618,8 +620,9 @@ class RunStore:
         If the directory cannot be created or cleaned (e.g. ``state_dir`` is a file).
     """
 
-    def __init__(self, state_dir: Path) -> None:
+    def __init__(self, state_dir: Path, *, now: Callable[[], datetime] | None = None) -> None:
         self.state_dir = Path(state_dir)
+        self._now = now or (lambda: datetime.now(UTC))
         self.runs_dir = self.state_dir / "runs"
         with _os_errors("cannot create", self.runs_dir):
             self.runs_dir.mkdir(parents=True, exist_ok=True)
@@ -713,7 +716,7 @@ class RunStore:
         if iterations_planned < 0:
             raise ValueError(f"iterations_planned: must be >= 0, got {iterations_planned}")
         config_json = _to_json(dict(config), "config")
-        now = datetime.now(UTC)
+        now = self._now().astimezone(UTC)
         law_part = _name_part(law, "law")
         base = f"{_utc_stamp(now)}-{law_part}-{_name_part(trajectory_name, 'trajectory_name')}"
         run_id, suffix = base, 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -88,11 +89,30 @@ def test_run_id_is_utc_time_law_and_trajectory(tmp_path: Path) -> None:
 
 
 def test_a_second_run_in_the_same_second_gets_a_suffix(tmp_path: Path) -> None:
-    store = RunStore(tmp_path)
-    first, second = new_run(store), new_run(store)
-    if first.run_id[:16] == second.run_id[:16]:
-        assert second.run_id == f"{first.run_id}-2"
-    assert first.run_id != second.run_id
+    store = RunStore(tmp_path, now=lambda: datetime(2026, 12, 13, 10, 30, tzinfo=UTC))
+    ids = [new_run(store).run_id for _ in range(3)]
+    assert ids == [
+        "20261213T103000Z-uchailc-circle",
+        "20261213T103000Z-uchailc-circle-2",
+        "20261213T103000Z-uchailc-circle-3",
+    ]
+    assert store.list_runs() == ids
+
+
+def test_runs_of_the_same_second_are_listed_by_creation_time(tmp_path: Path) -> None:
+    times = iter(
+        [
+            datetime(2026, 12, 13, 10, 30, 0, 900, tzinfo=UTC),
+            datetime(2026, 12, 13, 10, 30, 0, 950, tzinfo=UTC),
+        ]
+    )
+    store = RunStore(tmp_path, now=lambda: next(times))
+    first = new_run(store, law="uchailc").run_id
+    second = new_run(store, law="mfailc").run_id  # sorts before the first by name
+    assert store.list_runs() == [first, second]
+    latest = store.latest_run()
+    assert latest is not None
+    assert latest.run_id == second
 
 
 def test_config_and_trajectory_are_stored(tmp_path: Path) -> None:
