@@ -16,7 +16,8 @@ robot:
 control:
   period: 0.0333333333     # s, 30 Hz as in the paper
   pace: asap               # lockstep simulator on loopback: no waiting (realtime on a robot)
-  reply_timeout_periods: 3 # a servo reply later than 3 periods aborts the iteration
+  reply_timeout_periods: 15 # a servo reply later than 15 periods (0.5 s) aborts the iteration;
+                            # lockstep periods are not wall time, a robot config uses 3
   overrun_fraction: 0.1
 
 session:

@@ -48,7 +48,7 @@ from numpy.typing import NDArray
 import kstpy
 from controller.config import Config, ConfigError, load_config
 from controller.engine import IterationAborted, IterationEngine, IterationStopped
-from controller.laws import LawState, law_from_config
+from controller.laws import LawState, LearningLaw, law_from_config
 from controller.log import configure_logging, get_logger
 from controller.metrics import IterationMetrics, converged, iteration_metrics
 from controller.notify import SystemdNotifier
@@ -120,6 +120,8 @@ class Daemon:
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._last_watchdog = 0.0
+        self._session_ticks = 0
+        """Ticks streamed since the daemon started: the telemetry's session time, in periods."""
 
     # --- lifecycle -------------------------------------------------------------
 
@@ -270,6 +272,10 @@ class Daemon:
         except (KstError, OSError, TimeoutError, SafetyViolation, ValueError) as exc:
             await self._enter_fault(f"homing: {exc}")
             return
+        except Exception as exc:
+            log.exception("homing.crashed")
+            await self._enter_fault(f"homing: internal error: {type(exc).__name__}: {exc}")
+            return
         self.fault = None
         self.state = "idle"
         log.info("homing.finished", q=np.round(q_home, 4).tolist())
@@ -296,6 +302,10 @@ class Daemon:
         except (IterationAborted, SafetyViolation, KstError, OSError, StoreError) as exc:
             await self._enter_fault(str(exc))
             return
+        except Exception as exc:  # a bug must still end held and disarmed, never "running"
+            log.exception("run.crashed", run_id=run.run_id)
+            await self._enter_fault(f"internal error: {type(exc).__name__}: {exc}")
+            return
         finally:
             self.progress = None
         self.state = "idle"
@@ -303,17 +313,19 @@ class Daemon:
         log.info("run.finished", run_id=run.run_id, completed=run.completed_iterations()[-1:])
 
     async def _iteration(
-        self, run: Run, robot: Any, law: Any, state: LawState, traj: JointTrajectory
+        self, run: Run, robot: Any, law: LearningLaw, state: LawState, traj: JointTrajectory
     ) -> LawState:
         k = state.k
         ticks = traj.q.shape[0]
+        period = self.config.control.period
         self.progress = _Progress(k=k, tick=0, ticks=ticks, started=time.monotonic())
         log.info("iteration.started", run_id=run.run_id, k=k)
 
         def on_tick(t: int, target: NDArray[np.float64], measured: NDArray[np.float64]) -> None:
             assert self.progress is not None
             self.progress.tick = t + 1
-            self.telemetry.tick(k, t, traj.q[t], measured, t * self.config.control.period)
+            self.telemetry.tick(k, t, traj.q[t], measured, self._session_ticks * period)
+            self._session_ticks += 1
             self._watchdog()
 
         data = await self.engine.run_iteration(

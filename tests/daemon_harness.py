@@ -1,0 +1,122 @@
+"""The real daemon as a subprocess, its config, and ``kst-ctl`` calls, for end-to-end tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from controller import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM_CONFIG = ROOT / "configs" / "sim.yaml"
+
+
+def write_config(folder: Path, port: int, **sections: Mapping[str, Any]) -> Path:
+    """``configs/sim.yaml`` pointed at ``port`` with its socket and store in ``folder``."""
+    config = yaml.safe_load(SIM_CONFIG.read_text(encoding="utf-8"))
+    config["robot"]["port"] = port
+    config["service"] = {"socket": str(folder / "control.sock"), "state_dir": str(folder / "state")}
+    config["logging"] = {"level": "debug", "json_lines": True}
+    # A loaded 2-core test machine can stall a lockstep reply well past 3 periods.
+    config["control"]["reply_timeout_periods"] = 30
+    for name, values in sections.items():
+        config.setdefault(name, {}).update(values)
+    path = folder / "controller.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False), encoding="utf-8")
+    return path
+
+
+@dataclass
+class DaemonProcess:
+    """A ``kst-controller`` subprocess and where it listens."""
+
+    process: subprocess.Popen[bytes]
+    socket: Path
+    log_path: Path
+
+    def status(self) -> dict[str, Any]:
+        return cli.status(self.socket)
+
+    def request(self, message: dict[str, Any]) -> dict[str, Any]:
+        return cli.request(self.socket, message)
+
+    def wait_for(
+        self, predicate: Callable[[dict[str, Any]], bool], *, timeout: float = 60.0
+    ) -> dict[str, Any]:
+        """Poll the status until ``predicate`` holds; fail the test after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        status = self.status()
+        while not predicate(status):
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting; last status {status}\n{self.log()}")
+            time.sleep(0.01)
+            status = self.status()
+        return status
+
+    def log_events(self) -> list[dict[str, Any]]:
+        """The daemon's JSON log lines so far."""
+        events = []
+        for line in self.log_path.read_text().splitlines():
+            if line.startswith("{"):
+                events.append(json.loads(line))
+        return events
+
+    def log(self) -> str:
+        return self.log_path.read_text()
+
+    def stop(self, timeout: float = 20.0) -> int:
+        """SIGTERM and wait; the exit status."""
+        if self.process.poll() is None:
+            self.process.terminate()
+        return self.process.wait(timeout)
+
+    def kill(self) -> None:
+        """SIGKILL, as a crash would."""
+        self.process.kill()
+        self.process.wait(10)
+
+
+def start_daemon(
+    config: Path, log_path: Path, *, env: Mapping[str, str] | None = None, timeout: float = 30.0
+) -> DaemonProcess:
+    """Start ``python -m controller.service --config CONFIG`` and wait for its socket."""
+    socket = Path(yaml.safe_load(config.read_text())["service"]["socket"])
+    with log_path.open("a") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "controller.service", "--config", str(config)],
+            stdout=log,
+            stderr=log,
+            env={**os.environ, **(env or {})},
+        )
+    daemon = DaemonProcess(process, socket, log_path)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise RuntimeError(f"daemon exited with {process.returncode}:\n{daemon.log()}")
+        try:
+            daemon.status()
+            return daemon
+        except cli.DaemonUnreachableError:
+            time.sleep(0.05)
+    process.kill()
+    raise RuntimeError(f"daemon did not open {socket}:\n{daemon.log()}")
+
+
+def kst_ctl(socket: Path, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    """Run the real ``kst-ctl`` program."""
+    return subprocess.run(
+        [sys.executable, "-m", "controller.cli", "--socket", str(socket), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
