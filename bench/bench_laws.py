@@ -77,13 +77,15 @@ def per_sample_uchailc(params: UchailcParams, state: LawState, y: np.ndarray) ->
     return out
 
 
-def median_seconds(action: Callable[[], object], repeats: int) -> float:
-    times = []
+def median_seconds(action: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median CPU (this thread) seconds of one call."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         action()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        cpu.append(time.thread_time() - start_cpu)
+        wall.append(time.perf_counter() - start)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def warmed_state(law: Uchailc | Mfailc, rng: np.random.Generator) -> tuple[LawState, np.ndarray]:
@@ -117,18 +119,23 @@ def main() -> None:
     baseline = median_seconds(lambda: mfailc.update(m_state, m_y), args.repeats)
     filtered_law = Uchailc(UchailcParams(filter_cutoff=0.2), N_JOINTS)
     filtered = median_seconds(lambda: filtered_law.update(u_state, u_y), args.repeats)
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.thread_time()
     looped = per_sample_uchailc(params, u_state, u_y)
-    loop_seconds = time.perf_counter() - start
+    loop = (time.perf_counter() - start, time.thread_time() - start_cpu)
     difference = float(np.abs(looped - uchailc.update(u_state, u_y).u).max())
 
-    print(f"one update of a ({T}, {N_JOINTS}) iteration, median of {args.repeats}:")
-    print(f"  uchailc, vectorised          {vectorised * 1e3:8.3f} ms   (goal < 2 ms)")
-    print(f"  uchailc, vectorised, filter  {filtered * 1e3:8.3f} ms   (cutoff 0.2 Nyquist)")
-    print(f"  mfailc, vectorised           {baseline * 1e3:8.3f} ms")
-    print(f"  uchailc, per-sample loop     {loop_seconds * 1e3:8.3f} ms   (one run)")
+    print(f"one update of a ({T}, {N_JOINTS}) iteration, median of {args.repeats} (wall / CPU):")
+    rows = [
+        ("uchailc, vectorised", vectorised, "goal < 2 ms"),
+        ("uchailc, vectorised, filter", filtered, "cutoff 0.2 Nyquist"),
+        ("mfailc, vectorised", baseline, ""),
+        ("uchailc, per-sample loop", loop, "one run"),
+    ]
+    for name, (wall, cpu), note in rows:
+        print(f"  {name:28s} {wall * 1e3:8.3f} ms / {cpu * 1e3:8.3f} ms   {note}")
     print(
-        f"  speed-up {loop_seconds / vectorised:.0f}x; max |loop - vectorised| = {difference:.1e}"
+        f"  speed-up {loop[1] / vectorised[1]:.0f}x (CPU); "
+        f"max |loop - vectorised| = {difference:.1e}"
     )
 
 

@@ -33,3 +33,8 @@ class ZeroPhaseLowpass:
         """Filter ``x``, shape (T, ...), along axis 0; T >= ``min_samples``."""
         filtered: NDArray[np.float64] = signal.sosfiltfilt(self._sos, x, axis=0)
         return filtered
+
+
+def update_filter(cutoff: float | None, order: int) -> ZeroPhaseLowpass | None:
+    """The filter a law's ``filter_cutoff`` and ``filter_order`` ask for, or None without cutoff."""
+    return None if cutoff is None else ZeroPhaseLowpass(cutoff, order)

@@ -17,10 +17,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from controller.laws.alignment import advance
-from controller.laws.filters import ZeroPhaseLowpass
+from controller.laws.alignment import IterationReader
+from controller.laws.filters import update_filter
 from controller.laws.parameters import MfailcParams, TiledGains, per_joint
-from controller.laws.state import LawState, checked_signal, frozen_array, readonly
+from controller.laws.state import LawState, frozen_array, readonly
 
 JOINT_GAINS = ("eta", "mu", "rho", "lam", "phi1", "eps")
 
@@ -43,15 +43,8 @@ class Mfailc:
         gains = {f: per_joint(getattr(params, f), n_joints, f) for f in JOINT_GAINS}
         self._phi1 = gains["phi1"]
         self._gains = TiledGains(gains)
-        self._lead = 1 + params.shift
-        self._filter = (
-            None
-            if params.filter_cutoff is None
-            else ZeroPhaseLowpass(params.filter_cutoff, params.filter_order)
-        )
-        self._min_samples = self._lead + 1
-        if self._filter is not None:
-            self._min_samples = max(self._min_samples, self._filter.min_samples)
+        self._filter = update_filter(params.filter_cutoff, params.filter_order)
+        self._reader = IterationReader(self.name, n_joints, params.shift, self._filter)
 
     def initial_state(self, u1: ArrayLike, y_d: ArrayLike) -> LawState:
         """The state holding u_1, with φ̂_1 = phi1.
@@ -61,10 +54,7 @@ class Mfailc:
         u1 : array_like, shape (T, n)
         y_d : array_like, shape (T, n), ``y_d[t]`` is the desired output at sample t.
         """
-        u = checked_signal("u1", u1, self.n_joints, self._min_samples)
-        desired = checked_signal("y_d", y_d, self.n_joints, self._min_samples)
-        if desired.shape != u.shape:
-            raise ValueError(f"y_d: expected shape {u.shape}, got {desired.shape}")
+        u, desired = self._reader.start(u1, y_d)
         zeros = frozen_array(np.zeros(u.shape))
         return LawState(
             law=self.name,
@@ -86,20 +76,10 @@ class Mfailc:
         state : the state holding u_k, made by this law.
         y : array_like, shape (T, n), outputs measured in iteration k, ``y[t]`` at sample t.
         """
-        if state.law != self.name:
-            raise ValueError(f"state: made by {state.law!r}, not {self.name!r}")
-        y_k = checked_signal("y", y, self.n_joints, self._min_samples)
-        if y_k.shape != state.u.shape:
-            raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
+        signals = self._reader.read(state, y)
+        y_k, e, du, dy = signals.y, signals.e, signals.du, signals.dy
         g = self._gains(y_k.shape[0])
         u, phi = state.u, state.phi[0]
-        e = advance(state.y_d - y_k, self._lead)
-        if state.y_prev is None:
-            du = np.zeros_like(u)
-            dy = np.zeros_like(u)
-        else:
-            du = u - state.past_inputs[0]
-            dy = advance(y_k - state.y_prev, self._lead)
 
         phi_next = phi + g["eta"] * du * (dy - phi * du) / (g["mu"] + du * du)
         reset = (np.abs(phi_next) <= g["eps"]) | (np.abs(du) <= g["eps"])

@@ -150,24 +150,6 @@ def _check_shapes(state: LawState) -> None:
         raise ValueError("y_prev: present exactly when k > 1")
 
 
-def checked_signal(name: str, values: ArrayLike, n_joints: int, min_samples: int) -> FloatArray:
-    """``values`` as a float64 array of shape (T, n_joints) with T >= min_samples, all finite.
-
-    Raises
-    ------
-    ValueError
-        Naming ``name``, if the shape is wrong or a value is not finite.
-    """
-    out = np.asarray(values, dtype=np.float64)
-    if out.ndim != 2 or out.shape[1] != n_joints or out.shape[0] < min_samples:
-        raise ValueError(
-            f"{name}: expected shape (T, {n_joints}) with T >= {min_samples}, got {out.shape}"
-        )
-    if not np.isfinite(out).all():
-        raise ValueError(f"{name}: contains non-finite values")
-    return out
-
-
 class LearningLaw(Protocol):
     """An iterative learning law: from the outputs of one iteration to the input of the next."""
 

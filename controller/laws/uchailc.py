@@ -26,10 +26,15 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from controller.laws.alignment import advance
-from controller.laws.filters import ZeroPhaseLowpass
+from controller.laws.alignment import IterationReader, IterationSignals
+from controller.laws.filters import update_filter
 from controller.laws.parameters import TiledGains, UchailcParams, per_joint
-from controller.laws.state import FloatArray, LawState, checked_signal, frozen_array, readonly
+from controller.laws.state import FloatArray, LawState, frozen_array, readonly
+
+BLOCK_BYTES = 32 * 1024
+"""Size of one signal's block in an update. Temporaries that small are reused by the allocator;
+whole-iteration temporaries (100 kB at (1800, 7)) made glibc return heap pages to the system and
+fault them in again, which took an update from 0.3 ms to 1-4 ms depending on the heap's history."""
 
 JOINT_GAINS = (
     *(f"beta{i}" for i in range(1, 5)),
@@ -80,15 +85,8 @@ class Uchailc:
         self._alpha = np.asarray(params.alpha, dtype=np.float64)
         self._mu = np.asarray(params.mu, dtype=np.float64)
         self._omega_sign = 1.0 if params.omega_sign == "plus" else -1.0
-        self._lead = 1 + params.shift
-        self._filter = (
-            None
-            if params.filter_cutoff is None
-            else ZeroPhaseLowpass(params.filter_cutoff, params.filter_order)
-        )
-        self._min_samples = self._lead + 1
-        if self._filter is not None:
-            self._min_samples = max(self._min_samples, self._filter.min_samples)
+        self._filter = update_filter(params.filter_cutoff, params.filter_order)
+        self._reader = IterationReader(self.name, n_joints, params.shift, self._filter)
 
     @property
     def phi_order(self) -> int:
@@ -108,10 +106,7 @@ class Uchailc:
         u1 : array_like, shape (T, n)
         y_d : array_like, shape (T, n), ``y_d[t]`` is the desired output at sample t.
         """
-        u = checked_signal("u1", u1, self.n_joints, self._min_samples)
-        desired = checked_signal("y_d", y_d, self.n_joints, self._min_samples)
-        if desired.shape != u.shape:
-            raise ValueError(f"y_d: expected shape {u.shape}, got {desired.shape}")
+        u, desired = self._reader.start(u1, y_d)
         return LawState(
             law=self.name,
             k=1,
@@ -132,29 +127,52 @@ class Uchailc:
         state : the state holding u_k, made by this law.
         y : array_like, shape (T, n), outputs measured in iteration k, ``y[t]`` at sample t.
         """
-        if state.law != self.name:
-            raise ValueError(f"state: made by {state.law!r}, not {self.name!r}")
-        y_k = checked_signal("y", y, self.n_joints, self._min_samples)
-        if y_k.shape != state.u.shape:
-            raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
-        p = self.params
-        g = self._gains(y_k.shape[0])
-        k_next = state.k + 1
-        u, phi, psi, dd = state.u, state.phi[0], state.psi, state.dd
+        signals = self._reader.read(state, y)
+        gains = self._gains(signals.y.shape[0])
+        shape = state.u.shape
+        u_next, phi_next, psi_next, dd_next = (np.empty(shape) for _ in range(4))
+        block_samples = max(1, BLOCK_BYTES // (8 * shape[1]))
+        for start in range(0, shape[0], block_samples):
+            rows = slice(start, start + block_samples)
+            block = self._equations(state, signals, gains, rows)
+            u_next[rows], phi_next[rows], psi_next[rows], dd_next[rows] = block
+        u = state.u
+        if self._filter is not None:
+            u_next = u + self._filter(u_next - u)
 
-        e = advance(state.y_d - y_k, self._lead)  # eq. (21), read at t + 1 + s
-        if state.y_prev is None:
-            du = np.zeros_like(u)
-            dy = np.zeros_like(u)
-        else:
-            du = u - state.past_inputs[0]
-            dy = advance(y_k - state.y_prev, self._lead)
+        keep_inputs = max(self.input_order - 1, 1)
+        return LawState(
+            law=self.name,
+            k=state.k + 1,
+            u=readonly(u_next),
+            y_d=state.y_d,
+            past_inputs=(u, *state.past_inputs[: keep_inputs - 1]),
+            y_prev=frozen_array(signals.y),
+            phi=(readonly(phi_next), *state.phi[: self.phi_order - 1]),
+            psi=readonly(psi_next),
+            dd=readonly(dd_next),
+        )
+
+    def _equations(
+        self,
+        state: LawState,
+        signals: IterationSignals,
+        gains: dict[str, FloatArray],
+        rows: slice,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Eqs. (10)-(29) on the samples ``rows``: u_{k+1}, φ̂_{k+1}, ψ̂_{k+1}, Δd̂_{k+1} there."""
+        p = self.params
+        g = {name: value[rows] for name, value in gains.items()}
+        k_next = state.k + 1
+        u, phi, psi, dd = state.u[rows], state.phi[0][rows], state.psi[rows], state.dd[rows]
+        e, du, dy = signals.e[rows], signals.du[rows], signals.dy[rows]
+
         du2 = du * du
         omega = phi * du + self._omega_sign * psi * dd  # eq. (10)
         innovation = dy - omega
 
         if k_next > self.phi_order:
-            phi_bar = weighted_sum(self._alpha, phi, state.phi[1:])
+            phi_bar = weighted_sum(self._alpha, phi, tuple(x[rows] for x in state.phi[1:]))
             if p.phi_high_order_form == "projection":
                 omega_bar = phi_bar * du + self._omega_sign * psi * dd
                 phi_next = phi_bar + g["beta2"] * du * (dy - omega_bar) / (g["delta2"] + du2)
@@ -173,31 +191,17 @@ class Uchailc:
             dd_next = dd + g["beta1"] * psi * innovation / (g["delta1"] + psi * psi)  # eq. (12)
             psi_next = psi + g["beta3"] * dd * innovation / (g["delta3"] + dd * dd)  # eq. (16)
             reset_psi = (np.abs(psi_next) <= g["eps2"]) | (np.abs(dd) <= g["eps2"])
-            psi_next = readonly(np.where(reset_psi, g["psi1"], psi_next))  # eq. (18)
+            psi_next = np.where(reset_psi, g["psi1"], psi_next)  # eq. (18)
             cleared = np.abs(dd_next) > 2.0 * g["d_bar"]
-            dd_next = readonly(np.where(cleared, 0.0, dd_next))  # eq. (19)
+            dd_next = np.where(cleared, 0.0, dd_next)  # eq. (19)
         else:
             dd_next, psi_next = dd, psi
 
         phi_sq = phi_next * phi_next
         step = g["beta4"] * phi_next * (e - psi_next * dd_next) / (g["delta4"] + phi_sq)
         if k_next > self.input_order:
-            u_bar = weighted_sum(self._mu, u, state.past_inputs)
+            u_bar = weighted_sum(self._mu, u, tuple(x[rows] for x in state.past_inputs))
             u_next = u + g["delta4"] * (u_bar - u) / (g["delta4"] + phi_sq) + step  # eq. (27)
         else:
             u_next = u + step  # eq. (23)
-        if self._filter is not None:
-            u_next = u + self._filter(u_next - u)
-
-        keep_inputs = max(self.input_order - 1, 1)
-        return LawState(
-            law=self.name,
-            k=k_next,
-            u=readonly(u_next),
-            y_d=state.y_d,
-            past_inputs=(u, *state.past_inputs[: keep_inputs - 1]),
-            y_prev=frozen_array(y_k),
-            phi=(readonly(phi_next), *state.phi[: self.phi_order - 1]),
-            psi=psi_next,
-            dd=dd_next,
-        )
+        return u_next, phi_next, psi_next, dd_next
