@@ -116,6 +116,8 @@ class Daemon:
         self.last_guard: dict[str, Any] | None = None
         self.last_timing: dict[str, float] | None = None
         self.progress: _Progress | None = None
+        self.store_problem: str | None = None
+        """Why the latest run could not be read at start-up (a new run is still possible)."""
         self._robot: Any = None
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -127,7 +129,12 @@ class Daemon:
 
     def recover(self) -> None:
         """Load what the store knows (after a start or restart): disarmed, nothing moves."""
-        self.run = self.store.latest_run()
+        try:
+            self.run = self.store.latest_run()
+        except StoreError as exc:
+            self.store_problem = f"latest run unreadable: {exc}"
+            log.error("store.unreadable", error=str(exc))
+            return
         if self.run is None:
             return
         record = self.run.last_record()
@@ -184,6 +191,7 @@ class Daemon:
             "robot": f"{self.config.robot.host}:{self.config.robot.port}",
             "connected": self._robot is not None,
             "pace": self.config.control.pace,
+            "store_problem": self.store_problem,
         }
 
     def home(self) -> dict[str, Any]:
@@ -334,23 +342,19 @@ class Daemon:
         metrics = iteration_metrics(data.y, traj.q, rate_floor=self.config.safety.rate_floor_rad)
         applied = state.with_input(data.u_sent)
         next_state = law.update(applied, data.y)
-        guard = {
-            "samples_saturated": data.guard.samples_saturated,
-            "per_joint_saturated": np.asarray(data.guard.per_joint_saturated).tolist(),
-            "first": data.guard.first,
-        }
-        run.write_iteration(
-            IterationRecord(
-                k=k,
-                u=data.u_sent,
-                y=data.y,
-                y_d=traj.q,
-                law_state=next_state.to_dict(),
-                metrics=metrics,
-                timing=data.timing,
-                guard=guard,
-            )
+        guard = data.guard.to_dict()
+        record = IterationRecord(
+            k=k,
+            u=data.u_sent,
+            y=data.y,
+            y_d=traj.q,
+            law_state=next_state.to_dict(),
+            metrics=metrics,
+            timing=data.timing,
+            guard=guard,
         )
+        # fsync takes tens of ms: off the event loop, so the socket and watchdog stay live
+        await asyncio.to_thread(run.write_iteration, record)
         self.last_metrics = metrics
         self.last_guard = guard
         self.last_timing = data.timing
