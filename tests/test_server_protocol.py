@@ -6,11 +6,12 @@ numbers as Java prints them and each followed by ``_`` (MATLAB closes a number o
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Awaitable, Callable
 
 import numpy as np
 import pytest
-from conftest import RawClient, reply_numbers
+from conftest import RawClient, StartFakeRobot, reply_numbers
 
 from fake_robot.frames import kuka_from_transform, transform_from_kuka
 from fake_robot.server import FakeRobotServer
@@ -194,3 +195,55 @@ async def test_a_tool_applies_to_cartesian_motions(client: RawClient) -> None:
 async def test_end_closes_the_socket_without_a_reply(client: RawClient) -> None:
     await client.send("end")
     assert await client.at_eof()
+
+
+# --- what the public clients rely on (iiwaPy3: one recv per reply; MATLAB: fgets per line) ----
+
+
+async def test_the_iiwapy3_ptp_sequence_gets_exactly_one_reply_per_recv(
+    client: RawClient,
+) -> None:
+    # PTP.movePTPJointSpace: jRelVel (recv, sleep 0.05), Senders.jp_ with its double LF (recv),
+    # doPTPinJS (recv, sleep 0.05), awaitConfirmation (recv).
+    assert await client.request(b"jRelVel_0.25_\n") == b"done\n"
+    await asyncio.sleep(0.05)
+    assert await client.request(b"jp_0.0_0.2001_0.0_-1.4_0.0_1.2_0.0_\n\n") == b"done\n"
+    assert await client.request(b"doPTPinJS\n") == b"done\n"
+    await asyncio.sleep(0.05)
+    assert await client.recv() == b"done\n"
+    assert await client.request(b"getJointsPositions\n") == (b"0.0_0.2001_0.0_-1.4_0.0_1.2_0.0_\n")
+
+
+async def test_the_matlab_connect_and_move_sequence_is_acknowledged(client: RawClient) -> None:
+    # attachToolToFlange: num2str values and no trailing "_"; movePTPJointSpace: num2str speed,
+    # sendJointsPositions with %0.5f numbers.
+    assert await client.request("TFtrans_0_0_0_0_0_0") == b"done\n"
+    assert await client.request("jRelVel_0.25_") == b"done\n"
+    assert await client.request("jp_0.00000_0.20000_0.00000_-1.40000_0.00000_1.20000_0.00000_") == (
+        b"done\n"
+    )
+    assert await client.request("doPTPinJS") == b"done\n"
+    assert await client.line() == b"done\n"
+
+
+async def test_a_nonblocking_poll_sees_the_completion_as_a_line_of_its_own(
+    start_fake_robot: StartFakeRobot, raw_client: Connect
+) -> None:
+    # nonBlockingCheck_WithFeedback: after the PTP ack, poll DcSeCarJP_ with six zeros; the
+    # completion "done" arrives among the replies, on its own line.
+    server = await start_fake_robot(clock="realtime")
+    client = await raw_client(server.port)
+    assert await client.request("jRelVel_1_") == b"done\n"
+    assert await client.request("jp_0.3_0_0_-1.5707963267948966_0_1.5707963267948966_0_") == (
+        b"done\n"
+    )
+    assert await client.request("doPTPinJS") == b"done\n"
+    lines: list[bytes] = []
+    while b"done\n" not in lines:
+        await client.send("DcSeCarJP_0.00000_0.00000_0.00000_0.00000_0.00000_0.00000_")
+        lines.append(await client.line())
+        await asyncio.sleep(0.01)
+    polls = [line for line in lines if line != b"done\n"]
+    assert lines.count(b"done\n") == 1
+    assert all(len(reply_numbers(line)) == 7 for line in polls)
+    assert len(polls) > 5
