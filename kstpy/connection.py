@@ -174,8 +174,13 @@ class Connection(asyncio.Protocol):
         try:
             if precondition is not None:
                 precondition()
-            self._begin(line, 1)
-            # _read_line() inlined: this is the servo hot path.
+            # _begin() and _read_line() inlined: this is the servo hot path. Owning the slot
+            # means the connection is open (a failure since would have raised at the await).
+            transport = self._transport
+            assert transport is not None
+            self._inflight = line
+            self._expected = 1
+            transport.write(line)
             waiter: asyncio.Future[str] = loop.create_future()
             self._line_waiter = waiter
             self._reply_deadline = deadline
@@ -410,6 +415,7 @@ class Connection(asyncio.Protocol):
     def _shut_down(self, state: ConnectionState, error: KstError, *, end: bool = True) -> None:
         self._state = state
         self._failure = error
+        self._expected = 0
         line_waiter = self._line_waiter
         if line_waiter is not None and not line_waiter.done():
             line_waiter.set_exception(error)
@@ -450,7 +456,7 @@ class Connection(asyncio.Protocol):
             self._fail(error)
             return
         for raw in raw_lines:
-            if self._expected <= 0 or not self.is_open:
+            if self._expected <= 0:
                 self._fail(
                     KstProtocolError(f"unexpected line from the server: {raw[:80]!r}"),
                 )
