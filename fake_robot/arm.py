@@ -111,9 +111,12 @@ def check_joint_positions(
         message names the joint and the value.
     """
     try:
-        array = np.asarray(q, dtype=np.float64)
+        raw = np.asarray(q)
     except (TypeError, ValueError) as error:
         raise UnsafeCommandError(f"{what} is not an array of numbers: {error}") from None
+    if raw.dtype.kind not in "biuf":
+        raise UnsafeCommandError(f"{what} is not an array of real numbers (dtype {raw.dtype})")
+    array = raw.astype(np.float64, copy=False)
     if array.shape != model.position_max.shape:
         raise UnsafeCommandError(
             f"{what} has shape {array.shape}, expected {model.position_max.shape}"

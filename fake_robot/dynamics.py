@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from fake_robot.arm import check_joint_positions
+from fake_robot.arm import UnsafeCommandError, check_joint_positions
 from fake_robot.patient import Patient
 from fake_robot.physics_config import PhysicsConfig
 from kstpy.models import RobotModel, load_model, pinocchio_model
@@ -294,10 +294,24 @@ class PinocchioArm:
         pin.framesForwardKinematics(self._model, self._getter_data, self._q)
         return np.array(self._getter_data.oMf[self._flange_id].homogeneous, dtype=np.float64)
 
-    def reset(self, q: NDArray[np.float64]) -> None:
-        """Place the arm at rest at ``q`` (7,), rad; the patient is anchored there (time 0)."""
-        self._q[:] = check_joint_positions(q, self.model, what="reset posture")
-        self._dq[:] = 0.0
+    def reset(self, q: NDArray[np.float64], dq: NDArray[np.float64] | None = None) -> None:
+        """Place the arm at ``q`` (7,), rad, at rest or moving at ``dq`` (7,), rad/s.
+
+        The patient is anchored at the new flange position (time 0).
+
+        Raises
+        ------
+        fake_robot.arm.UnsafeCommandError
+            If ``q`` is outside the joint range or ``dq`` above the velocity limits.
+        """
+        q = check_joint_positions(q, self.model, what="reset posture")
+        velocity = np.zeros(self.model.dof) if dq is None else np.asarray(dq, dtype=np.float64)
+        if velocity.shape != (self.model.dof,) or not np.all(
+            np.abs(velocity) <= self.model.velocity_max
+        ):
+            raise UnsafeCommandError(f"reset velocity {velocity!r} is not within the limits")
+        self._q[:] = q
+        self._dq[:] = velocity
         self._ddq[:] = 0.0
         self._tau_motor[:] = 0.0
         self._tau_net[:] = 0.0
@@ -400,10 +414,11 @@ class PinocchioArm:
                 )
         for posture, mass in zip(postures, matrices, strict=True):
             radius = _closed_loop_spectral_radius(mass, kp, kd_total, h)
-            if radius >= 1.0:
+            # Undamped joints sit on the unit circle (a free arm conserves energy): allowed.
+            if radius > 1.0 + 1e-9:
                 raise UnstableServoError(
                     f"the coupled closed loop is unstable at q = {np.round(posture, 3).tolist()} "
-                    f"with physics_dt = {h} s: spectral radius {radius:.6f} >= 1"
+                    f"with physics_dt = {h} s: spectral radius {radius:.9f} > 1"
                 )
 
 

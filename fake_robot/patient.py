@@ -130,6 +130,10 @@ class PatientConfig:
     def __post_init__(self) -> None:
         for field in fields(self):
             value = getattr(self, field.name)
+            if isinstance(value, list):
+                # YAML gives lists; keep the dataclass hashable and immutable.
+                value = tuple(value)
+                object.__setattr__(self, field.name, value)
             values = value if isinstance(value, tuple) else (value,)
             if not all(math.isfinite(v) for v in values):
                 raise ValueError(f"patient {field.name} must be finite, got {value!r}")
@@ -157,6 +161,13 @@ class PatientConfig:
             raise ValueError(
                 f"patient interaction_cutoff must be > 0 Hz, got {self.interaction_cutoff!r}"
             )
+        for name in ("rest_offset", "shoulder_offset"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(
+                    f"patient {name} needs 3 values (x, y, z), got {getattr(self, name)!r}"
+                )
+        if len(self.tremor_band) != 2:
+            raise ValueError(f"patient tremor_band needs 2 values [Hz], got {self.tremor_band!r}")
         low, high = self.tremor_band
         if not 0.0 < low <= high:
             raise ValueError(f"patient tremor_band must be 0 < low <= high, got {self.tremor_band}")

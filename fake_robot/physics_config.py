@@ -94,6 +94,10 @@ class PhysicsConfig:
     def __post_init__(self) -> None:
         for field in fields(self):
             value = getattr(self, field.name)
+            if isinstance(value, list):
+                # YAML gives lists; keep the dataclass hashable and immutable.
+                value = tuple(value)
+                object.__setattr__(self, field.name, value)
             if value is None or isinstance(value, bool):
                 continue
             values = value if isinstance(value, tuple) else (value,)
@@ -108,6 +112,11 @@ class PhysicsConfig:
                 f"physics mass_error = {self.mass_error!r} would make the servo model's link "
                 "masses zero or negative; it must be > -1"
             )
+        for name in ("gravity", "com_error"):
+            if len(getattr(self, name)) != 3:
+                raise ValueError(
+                    f"physics {name} needs 3 values (x, y, z), got {getattr(self, name)!r}"
+                )
         if not self.slow_period >= 1:
             raise ValueError(f"physics slow_period must be >= 1, got {self.slow_period!r}")
         joint_fields = (
