@@ -66,7 +66,8 @@ def bench_steps(arms: list[str], steps: int) -> None:
     )
     for kind in arms:
         arm = make_arm(kind)
-        print(f"{kind + ' arm.step':36s}{per_step_us(lambda: arm.step(REHAB), steps):6.2f} us")
+        step = arm.step
+        print(f"{kind + ' arm.step':36s}{per_step_us(lambda: step(REHAB), steps):6.2f} us")
         arm.reset(REHAB)
         physics = Physics(arm)
         physics.law = ServoTracker(MODEL, target, REHAB, 1e-3, shaped=True)

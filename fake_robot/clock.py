@@ -74,17 +74,19 @@ class Physics:
     def advance(self, steps: int, motion: JointPath | None = None) -> None:
         """Run ``steps`` physics steps of the active law, or fewer once ``motion`` has finished."""
         arm = self.arm
-        for _ in range(steps):
+        law = self.law
+        for done in range(steps):
             if motion is not None and motion.finished:
+                self.steps += done
                 return
-            setpoint = self.law.setpoint(arm.q)
             try:
-                arm.step(setpoint)
+                arm.step(law.setpoint(arm.q))
             except ValueError as exc:
                 self.hold()
                 if self.on_fault is not None:
                     self.on_fault(exc)
-            self.steps += 1
+                law = self.law
+        self.steps += steps
 
 
 class Clock(Protocol):
