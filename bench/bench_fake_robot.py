@@ -20,10 +20,11 @@ import importlib.util
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
+from numpy.typing import NDArray
 
 import kstpy
 from fake_robot.arm import Arm, KinematicArm
@@ -37,11 +38,13 @@ MODEL = load_model()
 REHAB = np.array(MODEL.homes["rehab"])
 
 
-def per_step_us(function: object, steps: int) -> float:
-    assert callable(function)
+def per_step_us(
+    function: Callable[[NDArray[np.float64]], object], q: NDArray[np.float64], steps: int
+) -> float:
+    """Mean wall time of ``function(q)``, microseconds."""
     start = time.perf_counter()
     for _ in range(steps):
-        function()
+        function(q)
     return (time.perf_counter() - start) / steps * 1e6
 
 
@@ -66,8 +69,7 @@ def bench_steps(arms: list[str], steps: int) -> None:
     )
     for kind in arms:
         arm = make_arm(kind)
-        step = arm.step
-        print(f"{kind + ' arm.step':36s}{per_step_us(lambda: step(REHAB), steps):6.2f} us")
+        print(f"{kind + ' arm.step':36s}{per_step_us(arm.step, REHAB, steps):6.2f} us")
         arm.reset(REHAB)
         physics = Physics(arm)
         physics.law = ServoTracker(MODEL, target, REHAB, 1e-3, shaped=True)
