@@ -178,8 +178,11 @@ class KinematicArm:
         self._pin_data = self._pin_model.createData()
         self._flange_id = self._pin_model.getFrameId(self.model.flange_frame)
         self._max_step = self.model.velocity_max * physics_dt
+        self._min_step = -self._max_step
+        self._limits = (self.model.position_min.tolist(), self.model.position_max.tolist())
         self._q = np.array(self.model.homes["zero"], dtype=np.float64)
         self._dq = np.zeros_like(self._q)
+        self._increment = np.zeros_like(self._q)
         self._place_patient()
 
     @property
@@ -194,9 +197,21 @@ class KinematicArm:
 
     def step(self, q_dest: NDArray[np.float64]) -> None:
         """Move toward ``q_dest`` (7,), rad, by at most ``velocity_max * physics_dt``."""
-        target = check_joint_positions(q_dest, self.model)
-        increment = np.clip(target - self._q, -self._max_step, self._max_step)
-        self._q += increment
+        low, high = self._limits
+        # Fast path of check_joint_positions; any doubt goes to the full check and its message.
+        if not (
+            isinstance(q_dest, np.ndarray)
+            and q_dest.dtype == np.float64
+            and q_dest.shape == self._q.shape
+            and all(map(le, low, values := q_dest.tolist()))
+            and all(map(le, values, high))
+        ):
+            q_dest = check_joint_positions(q_dest, self.model)
+        increment = self._increment
+        np.subtract(q_dest, self._q, out=increment)
+        np.minimum(increment, self._max_step, out=increment)
+        np.maximum(increment, self._min_step, out=increment)
+        np.add(self._q, increment, out=self._q)
         np.divide(increment, self.physics_dt, out=self._dq)
         self._session_step += 1
 

@@ -1,0 +1,115 @@
+"""Cost of one physics step of the simulated arms, and of a 60 s servo session of steps.
+
+For the kinematic arm and for the Pinocchio arm with each patient preset (and, for comparison,
+the Pinocchio arm with the slow torques refreshed every step), runs the physics steps of a 60 s
+session (60 000 steps of 1 ms) on a moving set-point, in process, no server, and prints:
+
+* ``min us``: the fastest of 30 batches of 2 000 steps, per step (the cost on an idle core);
+* ``median us``: the median batch, per step;
+* ``session s``: wall time of the 60 000 steps and the speed-up over real time (goal: < 0.6 s,
+  i.e. 100 times faster than real time, patient included);
+* the load average, since other processes on a shared machine inflate the figures.
+
+It also prints how far the arm's trajectory moves when the slow torques (patient force, gravity
+feed-forward) are held for 4 steps instead of refreshed every step.
+
+Run: ``.venv/bin/python bench/bench_physics.py [--seconds 60]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fake_robot.arm import Arm, KinematicArm
+from fake_robot.dynamics import PinocchioArm
+from fake_robot.patient import PATIENT_PRESETS, Patient, patient_preset
+from fake_robot.physics_config import PhysicsConfig
+from kstpy.models import load_model
+
+MODEL = load_model()
+REHAB = np.array(MODEL.homes["rehab"])
+BATCHES, BATCH_STEPS = 30, 2000
+
+
+def set_points(steps: int) -> NDArray[np.float64]:
+    """A 0.25 Hz circle-like joint path about the rehab posture, shape (steps, 7) [rad]."""
+    t = np.arange(steps)[:, None] * 1e-3
+    amplitude = np.array([0.3, 0.15, 0.2, 0.2, 0.2, 0.2, 0.3])
+    return np.asarray(REHAB + amplitude * np.sin(2.0 * np.pi * 0.25 * t + np.arange(7)))
+
+
+def make_arms() -> dict[str, Callable[[], Arm]]:
+    arms: dict[str, Callable[[], Arm]] = {"KinematicArm": KinematicArm}
+    for name in PATIENT_PRESETS:
+
+        def build(name: str = name) -> Arm:
+            patient = None if name == "none" else Patient(patient_preset(name), seed=1)
+            return PinocchioArm(patient=patient)
+
+        arms[f"PinocchioArm {name}"] = build
+    every_step = dataclasses.replace(PhysicsConfig(), slow_period=1)
+    arms["PinocchioArm stroke-spastic, slow_period=1"] = lambda: PinocchioArm(
+        config=every_step, patient=Patient(patient_preset("stroke-spastic"), seed=1)
+    )
+    return arms
+
+
+def run(arm: Arm, path: NDArray[np.float64]) -> float:
+    """Wall time of stepping ``arm`` through ``path`` [s]."""
+    step = arm.step
+    start = time.perf_counter()
+    for set_point in path:
+        step(set_point)
+    return time.perf_counter() - start
+
+
+def trajectory(config: PhysicsConfig, path: NDArray[np.float64]) -> NDArray[np.float64]:
+    arm = PinocchioArm(config=config, patient=Patient(patient_preset("stroke-spastic"), seed=1))
+    arm.reset(path[0])
+    arm.start_session()
+    result = np.empty_like(path)
+    for index, set_point in enumerate(path):
+        arm.step(set_point)
+        result[index] = arm.q
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="simulated session [s]")
+    args = parser.parse_args()
+    steps = round(args.seconds * 1000)
+    path = set_points(max(steps, BATCHES * BATCH_STEPS))
+    load = ", ".join(f"{value:.2f}" for value in os.getloadavg())
+    print(f"load average {load}; {os.cpu_count()} CPUs; session {steps} steps of 1 ms")
+    print(f"{'arm':44s}{'min us':>8s}{'median us':>11s}{'session s':>11s}{'x real':>8s}")
+    for label, build in make_arms().items():
+        arm = build()
+        arm.reset(path[0])
+        arm.start_session()
+        batches = [
+            run(arm, path[i * BATCH_STEPS : (i + 1) * BATCH_STEPS]) / BATCH_STEPS * 1e6
+            for i in range(BATCHES)
+        ]
+        arm.reset(path[0])
+        arm.start_session()
+        session = run(arm, path[:steps])
+        print(
+            f"{label:44s}{min(batches):8.2f}{np.median(batches):11.2f}"
+            f"{session:11.3f}{args.seconds / session:8.0f}"
+        )
+    held = trajectory(PhysicsConfig(), path[:10000])
+    fresh = trajectory(dataclasses.replace(PhysicsConfig(), slow_period=1), path[:10000])
+    difference = np.max(np.abs(held - fresh))
+    print(f"slow_period 4 vs 1, stroke-spastic, 10 s: max joint difference {difference:.2e} rad")
+
+
+if __name__ == "__main__":
+    main()
