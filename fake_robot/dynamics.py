@@ -312,9 +312,6 @@ class PinocchioArm:
             raise UnsafeCommandError(f"reset velocity {velocity!r} is not within the limits")
         self._q[:] = q
         self._dq[:] = velocity
-        self._ddq[:] = 0.0
-        self._tau_motor[:] = 0.0
-        self._tau_net[:] = 0.0
         self._place_patient()
 
     def start_session(self) -> None:
@@ -325,10 +322,17 @@ class PinocchioArm:
             self._refresh_slow_torques()
 
     def _place_patient(self) -> None:
+        """Anchor the patient at the flange and read the torques of holding still there."""
         self._session_step = 0
         if self.patient is not None:
             self.patient.place(self._flange_position())
         self._refresh_slow_torques()
+        # Until the first step the sensors read the holding torques: the motors carry gravity
+        # (with the arm load) less the patient's torques, and nothing accelerates.
+        gravity = pin.computeGeneralizedGravity(self._model, self._getter_data, self._q)
+        self._ddq[:] = 0.0
+        self._tau_net[:] = gravity
+        self._tau_motor[:] = gravity - self._tau_ext
 
     def _flange_position(self) -> NDArray[np.float64]:
         return self.flange_pose()[:3, 3]

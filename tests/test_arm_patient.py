@@ -138,3 +138,11 @@ def test_kinematic_arm_reports_the_patient_wrench_quasi_statically() -> None:
     model = pinocchio_model(load_model())
     gravity = pin.computeGeneralizedGravity(model, model.createData(), arm.q)
     np.testing.assert_allclose(arm.measured_torques(), gravity - external, atol=1e-9)
+
+
+def test_right_after_reset_the_sensors_read_the_holding_torques() -> None:
+    arm = PinocchioArm(patient=Patient(STATIC_PATIENT, seed=0))
+    arm.reset(REHAB)
+    model = pinocchio_model(load_model())
+    gravity = pin.computeGeneralizedGravity(model, model.createData(), REHAB)
+    np.testing.assert_allclose(arm.measured_torques(), gravity - arm.external_torques(), atol=1e-9)
