@@ -64,9 +64,7 @@ def bench_steps(arms: list[str], steps: int) -> None:
     target = REHAB + 0.05
     law = ServoTracker(MODEL, target, REHAB, 1e-3, shaped=True)
     q = REHAB.copy()
-    print(
-        f"ServoTracker.setpoint (shaped)      {per_step_us(lambda: law.setpoint(q), steps):6.2f} us"
-    )
+    print(f"ServoTracker.setpoint (shaped)      {per_step_us(law.setpoint, q, steps):6.2f} us")
     for kind in arms:
         arm = make_arm(kind)
         print(f"{kind + ' arm.step':36s}{per_step_us(arm.step, REHAB, steps):6.2f} us")

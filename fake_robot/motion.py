@@ -124,9 +124,8 @@ def step_shaping(
     """
     out = np.multiply(e, e, out=out)
     np.multiply(out, _NEG_INV_B2, out=out)
-    np.exp(out, out=out)
-    np.subtract(1.0, out, out=out)
-    np.multiply(out, SHAPING_A, out=out)
+    np.expm1(out, out=out)  # 1 - exp(x) = -expm1(x), exact for small errors
+    np.multiply(out, -SHAPING_A, out=out)
     return np.copysign(out, e, out=out)
 
 
@@ -194,8 +193,7 @@ class ServoTracker:
         # Constants as (7,) arrays: numpy is faster with an array operand than a Python float.
         self._gain = np.full(7, gain)
         self._neg_inv_b2 = np.full(7, _NEG_INV_B2)
-        self._gain_a = np.full(7, gain * SHAPING_A)
-        self._neg_gain_a = -self._gain_a
+        self._neg_gain_a = np.full(7, -gain * SHAPING_A)
         self._step_max = model.velocity_max * (speed_fraction * dt)
         self._step_min = -self._step_max
         self._e = np.empty(7)
@@ -206,13 +204,12 @@ class ServoTracker:
         e, u, sp = self._e, self._u, self._sp
         if self._shaped:
             # u = gain (dest - sp) = gain s(e) + gain (q_m - sp), dest = q_m + s(e) (reference
-            # 4.4), with gain s(e) = sign(e) gain a (1 - exp(-(e/b)^2)).
+            # 4.4), with gain s(e) = -sign(e) gain a expm1(-(e/b)^2).
             np.subtract(self.target, q_measured, out=e)
             np.multiply(e, e, out=u)
             np.multiply(u, self._neg_inv_b2, out=u)
-            np.exp(u, out=u)
+            np.expm1(u, out=u)
             np.multiply(u, self._neg_gain_a, out=u)
-            np.add(u, self._gain_a, out=u)
             np.copysign(u, e, out=u)
             np.subtract(q_measured, sp, out=e)
             np.multiply(e, self._gain, out=e)
