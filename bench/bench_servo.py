@@ -23,7 +23,7 @@ port, then:
    its step, and how many ticks overran into the next one; once on the default loop, once on
    uvloop.
 
-Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 2000] [--rounds 5]``.
+Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 2000] [--rounds 9]``.
 """
 
 from __future__ import annotations
@@ -162,31 +162,35 @@ def run_on(
 
 
 def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
-    """Interleaved rounds of the three clients against one server; print medians."""
+    """Interleaved rounds of the three clients against one server (the order rotates each
+    round, so none always follows another); print the median and the best round."""
     qs = targets(n)
     clients: dict[str, Callable[[], Rate]] = {
         "blocking": lambda: blocking_round_trips(port, qs),
         "kstpy/asyncio": lambda: run_on(asyncio.new_event_loop, port, qs),
         "kstpy/uvloop": lambda: run_on(uvloop.new_event_loop, port, qs),
     }
-    rates: dict[str, list[float]] = {name: [] for name in clients}
-    cpus: dict[str, list[float]] = {name: [] for name in clients}
+    names = list(clients)
+    rates: dict[str, list[float]] = {name: [] for name in names}
+    cpus: dict[str, list[float]] = {name: [] for name in names}
     for client in clients.values():
         client()  # warm-up, discarded
-    for _ in range(rounds):
-        for name, client in clients.items():
-            rate, cpu = client()
+    for r in range(rounds):
+        for name in names[r % 3 :] + names[: r % 3]:
+            rate, cpu = clients[name]()
             rates[name].append(rate)
             cpus[name].append(cpu)
-    print(f"jpJP_ round trips, {title}, {rounds} rounds x {n} (median, min..max):")
-    base = statistics.median(rates["blocking"])
-    for name, values in rates.items():
-        median = statistics.median(values)
+    print(f"jpJP_ round trips, {title}, {rounds} rounds x {n}:")
+    base_median = statistics.median(rates["blocking"])
+    base_best = max(rates["blocking"])
+    for name in names:
+        median, best = statistics.median(rates[name]), max(rates[name])
         cpu_us = statistics.median(cpus[name]) * 1e6
         print(
-            f"  {name:14s} {median:7.0f} /s ({min(values):.0f}..{max(values):.0f})"
-            f" {1e6 / median:7.1f} us/round trip, client CPU {cpu_us:5.1f} us,"
-            f" {median / base:5.2f} x blocking"
+            f"  {name:14s} median {median:6.0f} /s = {1e6 / median:6.1f} us"
+            f" ({median / base_median:4.2f} x blocking);"
+            f" best {best:6.0f} /s = {1e6 / best:6.1f} us ({best / base_best:4.2f} x);"
+            f" client CPU {cpu_us:5.1f} us"
         )
 
 
@@ -194,8 +198,11 @@ def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
 
 
 async def paced_loop(port: int, seconds: float) -> tuple[list[float], list[float], int]:
-    """A 30 Hz servo loop on absolute deadlines; returns (lateness, round trip, overruns)."""
-    loop = asyncio.get_running_loop()
+    """A 30 Hz servo loop on absolute deadlines; returns (lateness, round trip, overruns).
+
+    Times come from ``time.monotonic``, not ``loop.time()``: uvloop's loop clock has a
+    resolution of 1 ms.
+    """
     n = round(seconds / PERIOD)
     qs = targets(n)
     lateness: list[float] = []
@@ -205,16 +212,16 @@ async def paced_loop(port: int, seconds: float) -> tuple[list[float], list[float
         await kstpy.connect(HOST, port) as robot,
         robot.direct_servo_joints() as servo,
     ):
-        t0 = loop.time() + PERIOD
+        t0 = time.monotonic() + PERIOD
         for k, q in enumerate(qs):
             deadline = t0 + k * PERIOD
-            delay = deadline - loop.time()
+            delay = deadline - time.monotonic()
             if delay > 0:
                 await asyncio.sleep(delay)
-            woke = loop.time()
+            woke = time.monotonic()
             lateness.append(woke - deadline)
             await servo.step(q)
-            done = loop.time()
+            done = time.monotonic()
             round_trips.append(done - woke)
             if done > deadline + PERIOD:
                 overruns += 1
@@ -232,7 +239,8 @@ def measure_lateness(
         lateness, round_trips, overruns = runner.run(paced_loop(port, seconds))
     ms = 1e3
     print(
-        f"30 Hz servo.step loop, absolute deadlines, realtime simulator, {seconds:.0f} s, uvloop:"
+        f"30 Hz servo.step loop, absolute deadlines, realtime simulator, {seconds:.0f} s,"
+        f" {loop_name}:"
     )
     print(
         f"  wake lateness  p50 {percentile(lateness, 50) * ms:.3f} ms"
@@ -251,7 +259,7 @@ def main() -> None:
         "--seconds", type=float, default=60.0, help="30 Hz loop duration per loop, s (0: skip)"
     )
     parser.add_argument("--round-trips", type=int, default=2000, help="round trips per run")
-    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds per client")
+    parser.add_argument("--rounds", type=int, default=9, help="interleaved rounds per client")
     args = parser.parse_args()
     with simulator("lockstep") as port:
         compare_round_trips("lockstep simulator", port, args.round_trips, args.rounds)
