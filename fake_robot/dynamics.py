@@ -121,6 +121,8 @@ class PinocchioArm:
             load = pin.Inertia(self.arm_load, frame.placement.translation, np.zeros((3, 3)))
             self._model.inertias[frame.parentJoint] = self._model.inertias[frame.parentJoint] + load
         self._data = self._model.createData()
+        # A live view into the data: computeFrameJacobian updates it in place.
+        self._flange_translation = self._data.oMf[self._flange_id].translation
         self._getter_data = self._model.createData()
 
         # Workspace: one buffer, so that the servo, the net torque and the integrator are one
@@ -351,8 +353,12 @@ class PinocchioArm:
         )
         linear = jacobian[:3]
         linear.dot(self._dq, out=self._flange_velocity)
-        position = self._data.oMf[self._flange_id].translation
-        self.patient.force(self._session_step, position, self._flange_velocity, self._patient_force)
+        self.patient.force(
+            self._session_step,
+            self._flange_translation,
+            self._flange_velocity,
+            self._patient_force,
+        )
         self._patient_force.dot(linear, out=self._tau_ext)
 
     def _enforce_limits(self) -> None:
