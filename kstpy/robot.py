@@ -264,12 +264,16 @@ class Robot:
             self._conn.fail(error)
             raise
         if word == NAK:
-            self._tool = FLANGE
+            self._forget_tool()
             name = line.split(b"_", 1)[0].strip().decode("ascii")
             raise KstRefusedError(
                 f"the server refused {name!r} (nak); it has reset its tool to the flange"
             )
         return word
+
+    def _forget_tool(self) -> None:
+        """The server answered ``nak`` and re-attached its default tool (reference 2.3)."""
+        self._tool = FLANGE
 
     def _transaction(self, timeout: float | None) -> Transaction:
         return self._conn.transaction(self._t(timeout), self._slot.refuse_main_thread)
@@ -629,7 +633,11 @@ class Robot:
             Default timeout of the session's calls (default :attr:`timeout`).
         """
         return JointServo(
-            self._conn, self._slot, timeout=self._t(timeout), settle_time=self._settle(settle_time)
+            self._conn,
+            self._slot,
+            timeout=self._t(timeout),
+            settle_time=self._settle(settle_time),
+            on_refused=self._forget_tool,
         )
 
     def direct_servo_cartesian(
@@ -637,7 +645,11 @@ class Robot:
     ) -> CartesianServo:
         """A Cartesian DirectServo session (``stDcEEf_``); see :class:`CartesianServo`."""
         return CartesianServo(
-            self._conn, self._slot, timeout=self._t(timeout), settle_time=self._settle(settle_time)
+            self._conn,
+            self._slot,
+            timeout=self._t(timeout),
+            settle_time=self._settle(settle_time),
+            on_refused=self._forget_tool,
         )
 
     def velocity_servo_joints(
@@ -645,7 +657,11 @@ class Robot:
     ) -> JointVelocityServo:
         """A joint velocity session (``stVelDcJoint_``); see :class:`JointVelocityServo`."""
         return JointVelocityServo(
-            self._conn, self._slot, timeout=self._t(timeout), settle_time=self._settle(settle_time)
+            self._conn,
+            self._slot,
+            timeout=self._t(timeout),
+            settle_time=self._settle(settle_time),
+            on_refused=self._forget_tool,
         )
 
     def smart_servo_impedance(
@@ -676,6 +692,7 @@ class Robot:
             self._slot,
             timeout=self._t(timeout),
             settle_time=self._settle(settle_time),
+            on_refused=self._forget_tool,
             tool_mass=tool_mass,
             tool_com=tool_com,
             translational_stiffness=translational_stiffness,

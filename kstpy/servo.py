@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from types import TracebackType
 from typing import ClassVar, Self
 
@@ -50,9 +50,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from kstpy.connection import Connection, Transaction
-from kstpy.errors import KstError, KstProtocolError, KstStateError
+from kstpy.errors import KstError, KstProtocolError, KstRefusedError, KstStateError
 from kstpy.kinematics_frames import Pose
-from kstpy.protocol import DONE, build, parse_values, parse_word
+from kstpy.protocol import DONE, NAK, build, parse_values, parse_word
 
 __all__ = [
     "CartesianServo",
@@ -185,18 +185,27 @@ class ServoSession:
         Default timeout of every call in the session.
     settle_time : float, s
         Wait after the start acknowledgement before the first sample.
+    on_refused : callable
+        Called when the server answers ``nak`` (it has then reset its tool).
     """
 
     _START: ClassVar[bytes] = b""
     _STOP = build("stopDirectServoJoints")
 
     def __init__(
-        self, connection: Connection, slot: SessionSlot, *, timeout: float, settle_time: float
+        self,
+        connection: Connection,
+        slot: SessionSlot,
+        *,
+        timeout: float,
+        settle_time: float,
+        on_refused: Callable[[], None] = lambda: None,
     ) -> None:
         if settle_time < 0.0:
             raise ValueError(f"settle_time must be >= 0, got {settle_time}")
         self._connection = connection
         self._slot = slot
+        self._on_refused = on_refused
         self._timeout = timeout
         self._settle_time = settle_time
         self._active = False
@@ -288,8 +297,18 @@ class ServoSession:
             state = "has ended" if self._ended else "has not started"
             raise KstStateError(f"the {type(self).__name__} session {state}")
 
+    def _done(self, reply: str) -> None:
+        """Check a ``done``: ``nak`` raises KstRefusedError, anything else fails the connection."""
+        if reply.strip() == NAK:
+            self._on_refused()
+            raise KstRefusedError(
+                f"the server refused starting the {type(self).__name__} session (nak);"
+                " it has reset its tool to the flange"
+            )
+        parse_reply_done(self._connection, reply)
+
     async def _start_exchange(self, tr: Transaction) -> None:
-        parse_reply_done(self._connection, await tr.request(self._START, self._timeout))
+        self._done(await tr.request(self._START, self._timeout))
 
     async def _stop_exchange(self, tr: Transaction, timeout: float) -> None:
         parse_reply_done(self._connection, await tr.request(self._STOP, timeout))
@@ -371,7 +390,7 @@ class ImpedanceServo(JointServo):
 
     Parameters
     ----------
-    connection, slot, timeout, settle_time
+    connection, slot, timeout, settle_time, on_refused
         As for :class:`ServoSession`.
     tool_mass : float, kg
         Mass of the tool on the flange.
@@ -392,13 +411,16 @@ class ImpedanceServo(JointServo):
         *,
         timeout: float,
         settle_time: float,
+        on_refused: Callable[[], None] = lambda: None,
         tool_mass: float,
         tool_com: Sequence[float],
         translational_stiffness: float,
         rotational_stiffness: float,
         null_space_stiffness: float,
     ) -> None:
-        super().__init__(connection, slot, timeout=timeout, settle_time=settle_time)
+        super().__init__(
+            connection, slot, timeout=timeout, settle_time=settle_time, on_refused=on_refused
+        )
         com = [float(v) for v in tool_com]
         if len(com) != 3:
             raise ValueError(f"tool_com must hold 3 numbers (mm), got {len(com)}")
@@ -425,7 +447,7 @@ class ImpedanceServo(JointServo):
         measured = await tr.request(build("getJointsPositions"), self._timeout)
         q = parse_reply_values(self._connection, measured, 7)
         parse_reply_done(self._connection, await tr.request(build("jp_", q), self._timeout))
-        parse_reply_done(self._connection, await tr.request(self._start_line, self._timeout))
+        self._done(await tr.request(self._start_line, self._timeout))
 
     async def _stop_exchange(self, tr: Transaction, timeout: float) -> None:
         parse_reply_done(self._connection, await tr.request(self._STOP, timeout, lines=2))

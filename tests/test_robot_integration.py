@@ -229,3 +229,17 @@ async def test_impedance_servo_starts_streams_and_stops_twice(robot: kstpy.Robot
     np.testing.assert_allclose(q, target, atol=0.01)
     assert robot.connection.state is ConnectionState.IDLE
     np.testing.assert_allclose(await robot.get_joint_positions(), q, atol=0.01)
+
+
+async def test_impedance_out_of_range_is_refused(robot: kstpy.Robot) -> None:
+    session = robot.smart_servo_impedance(
+        tool_mass=0.5,
+        tool_com=(0.0, 0.0, 50.0),
+        translational_stiffness=1000.0,
+        rotational_stiffness=1000.0,
+        null_space_stiffness=10.0,
+    )
+    with pytest.raises(KstRefusedError):
+        await session.start()
+    assert robot.connection.state is ConnectionState.IDLE
+    assert robot.servo is None

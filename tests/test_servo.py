@@ -14,7 +14,8 @@ from proxy import Reply, ScriptedServer, table_responder
 
 import kstpy
 from kstpy import Pose
-from kstpy.errors import KstProtocolError, KstStateError
+from kstpy.errors import KstProtocolError, KstRefusedError, KstStateError
+from kstpy.kinematics_frames import FLANGE
 
 Q = np.array([0.1, -0.2, 0.3, -1.5, 0.0, 1.2, -0.5])
 Q_WIRE = "0.1_-0.2_0.3_-1.5_0.0_1.2_-0.5_"
@@ -249,3 +250,22 @@ async def test_velocity_session_commands_zero_before_stopping(
         "stopDirectServoJoints",
     ]
     assert server.received[-2] == "velJDC_0.0_0.0_0.0_0.0_0.0_0.0_0.0_"
+
+
+async def test_a_refused_impedance_start_leaves_the_connection_usable(
+    server: ScriptedServer, robot: kstpy.Robot
+) -> None:
+    await robot.set_tool((0.0, 0.0, 100.0, 0.0, 0.0, 0.0))
+    server.responder = table_responder({"startSmartImpedneceJoints_": b"nak\n"})
+    session = robot.smart_servo_impedance(
+        tool_mass=0.5,
+        tool_com=(0.0, 0.0, 50.0),
+        translational_stiffness=1000.0,
+        rotational_stiffness=100.0,
+        null_space_stiffness=10.0,
+    )
+    with pytest.raises(KstRefusedError, match="ImpedanceServo"):
+        await session.start()
+    assert robot.servo is None
+    assert robot.tool == FLANGE
+    assert (await robot.get_eef_pose()) == Pose(1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
