@@ -23,7 +23,7 @@ port, then:
    its step, and how many ticks overran into the next one; once on the default loop, once on
    uvloop.
 
-Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 2000] [--rounds 9]``.
+Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 1000] [--rounds 15]``.
 """
 
 from __future__ import annotations
@@ -181,15 +181,16 @@ def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
             rates[name].append(rate)
             cpus[name].append(cpu)
     print(f"jpJP_ round trips, {title}, {rounds} rounds x {n}:")
-    base_median = statistics.median(rates["blocking"])
-    base_best = max(rates["blocking"])
     for name in names:
         median, best = statistics.median(rates[name]), max(rates[name])
+        paired = statistics.median(
+            mine / theirs for mine, theirs in zip(rates[name], rates["blocking"], strict=True)
+        )
         cpu_us = statistics.median(cpus[name]) * 1e6
         print(
-            f"  {name:14s} median {median:6.0f} /s = {1e6 / median:6.1f} us"
-            f" ({median / base_median:4.2f} x blocking);"
-            f" best {best:6.0f} /s = {1e6 / best:6.1f} us ({best / base_best:4.2f} x);"
+            f"  {name:14s} median {median:6.0f} /s = {1e6 / median:6.1f} us,"
+            f" best {best:6.0f} /s = {1e6 / best:6.1f} us,"
+            f" {paired:4.2f} x blocking (median of same-round ratios),"
             f" client CPU {cpu_us:5.1f} us"
         )
 
@@ -258,8 +259,8 @@ def main() -> None:
     parser.add_argument(
         "--seconds", type=float, default=60.0, help="30 Hz loop duration per loop, s (0: skip)"
     )
-    parser.add_argument("--round-trips", type=int, default=2000, help="round trips per run")
-    parser.add_argument("--rounds", type=int, default=9, help="interleaved rounds per client")
+    parser.add_argument("--round-trips", type=int, default=1000, help="round trips per run")
+    parser.add_argument("--rounds", type=int, default=15, help="interleaved rounds per client")
     args = parser.parse_args()
     with simulator("lockstep") as port:
         compare_round_trips("lockstep simulator", port, args.round_trips, args.rounds)
