@@ -110,8 +110,9 @@ def holds(iiwa: Any) -> None:
     before = iiwa.getJointsPos()
     time.sleep(0.2)
     after = iiwa.getJointsPos()
-    if after != before:
-        raise AssertionError(f"the arm moved after the stop: {before} -> {after}")
+    moved = max(abs(a - b) for a, b in zip(after, before, strict=True))
+    if moved > 1e-4:  # the dynamic arm settles by some 10 micro-radians
+        raise AssertionError(f"the arm moved {moved:.3g} rad in 0.2 s after the stop")
     near(after, TARGET, 0.02)
 
 

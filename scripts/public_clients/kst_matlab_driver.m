@@ -87,8 +87,9 @@ function check_holds (iiwa, target)
   before = iiwa.getJointsPos ();
   pause (0.2);
   after = iiwa.getJointsPos ();
-  if ! isequal (before, after)
-    error ('the arm moved after the stop');
+  moved = max (abs (cell2mat (after(:)') - cell2mat (before(:)')));
+  if moved > 1e-4  % the dynamic arm settles by some 10 micro-radians
+    error ('the arm moved %g rad in 0.2 s after the stop', moved);
   end
   check_near (after, target, 0.02);
 end
