@@ -111,6 +111,10 @@ class Clock(Protocol):
         """Return once ``motion`` (the active law) has finished."""
         ...
 
+    async def run_for(self, duration_s: float) -> None:
+        """Return once ``duration_s`` of simulated time has passed with the active law."""
+        ...
+
 
 class RealtimeClock:
     """Physics follows the wall clock (``--clock realtime``).
@@ -151,6 +155,10 @@ class RealtimeClock:
         finished = asyncio.Event()
         self._waiters.append((motion, finished))
         await finished.wait()
+
+    async def run_for(self, duration_s: float) -> None:
+        """Wait ``duration_s`` of wall time (the stepping task runs the physics meanwhile)."""
+        await asyncio.sleep(duration_s)
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -214,6 +222,10 @@ class LockstepClock:
         while not motion.finished:
             self.physics.advance(LOCKSTEP_MOTION_CHUNK, motion)
             await asyncio.sleep(0)
+
+    async def run_for(self, duration_s: float) -> None:
+        """Advance ``duration_s`` of simulated time (whole physics steps) at once."""
+        self.physics.advance(round(duration_s / self.physics.dt))
 
 
 def make_clock(name: str, physics: Physics, period_s: float = DEFAULT_PERIOD_S) -> Clock:

@@ -93,6 +93,8 @@ JOINT_TOLERANCE_RAD = math.radians(0.1)
 """Conditional joint PTP: farther than this from the target counts as interrupted."""
 CARTESIAN_TOLERANCE_MM = 0.2
 """Conditional Cartesian motion: farther than this from the target counts as interrupted."""
+CARTESIAN_SETTLE_S = 0.02
+"""Conditional Cartesian motion: the Java server waits this long before checking the position."""
 TOOL_PAYLOAD_MAX_KG = 7.0
 """Largest tool mass of ``startSmartImpedneceJoints_`` (the iiwa 7 R800 payload)."""
 TRANSLATIONAL_STIFFNESS_MAX = 5000.0
@@ -883,6 +885,8 @@ class _Session:
                 self.physics.law = motion
                 await self.clock.run_motion(motion)
                 self._motion = None
+                if conditional and wire != "doPTP!inJS_":
+                    await self.clock.run_for(CARTESIAN_SETTLE_S)
                 outcome = self._motion_outcome(wire, motion, conditional)
         await asyncio.sleep(
             max(0.0, acknowledged_at + self.timing.min_motion_s - self._loop.time())
