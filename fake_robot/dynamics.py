@@ -32,6 +32,7 @@ Torque readings:
 from __future__ import annotations
 
 from operator import le
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -53,6 +54,41 @@ _STABILITY_POSTURES = 16
 
 class UnstableServoError(ValueError):
     """The servo parameters would make the closed loop unstable at the physics step."""
+
+
+class _StepBuffers(NamedTuple):
+    """What :meth:`PinocchioArm.step` uses, unpacked into locals once per step.
+
+    The arrays are views into the arm's workspace (``w``, blocks of 7: g_hat, q_dest, q, dq, ddq,
+    tanh(dq / v_c), tau_ext, tau_m) or constant matrices acting on its slices.
+    """
+
+    dest_min: list[float]
+    dest_max: list[float]
+    shape: tuple[int]
+    slow_period: int
+    q_dest_block: NDArray[np.float64]
+    servo_matrix: NDArray[np.float64]
+    servo_input: NDArray[np.float64]
+    tau_motor: NDArray[np.float64]
+    tau_max: NDArray[np.float64]
+    tau_min: NDArray[np.float64]
+    dq: NDArray[np.float64]
+    inverse_coulomb_velocity: float
+    coulomb_shape: NDArray[np.float64]
+    net_matrix: NDArray[np.float64]
+    net_input: NDArray[np.float64]
+    tau_net: NDArray[np.float64]
+    model: pin.Model
+    data: pin.Data
+    q: NDArray[np.float64]
+    ddq: NDArray[np.float64]
+    integrator: NDArray[np.float64]
+    increment: NDArray[np.float64]
+    state: NDArray[np.float64]
+    integrator_input: NDArray[np.float64]
+    state_min: list[float]
+    state_max: list[float]
 
 
 class PinocchioArm:
@@ -149,33 +185,33 @@ class PinocchioArm:
         self._flange_velocity = np.zeros(3)
         self._session_step = 0
         w = self._work
-        self._hot = (
-            self.model.position_min.tolist(),
-            self.model.position_max.tolist(),
-            (dof,),
-            cfg.slow_period,
-            self._q_dest,
-            servo_matrix,
-            w[0 : 4 * dof],
-            self._tau_motor,
-            self._tau_max,
-            -self._tau_max,
-            self._dq,
-            1.0 / cfg.coulomb_velocity,
-            self._coulomb_shape,
-            net_matrix,
-            w[3 * dof : 8 * dof],
-            self._tau_net,
-            self._model,
-            self._data,
-            self._q,
-            self._ddq,
-            integrator,
-            np.zeros(2 * dof),
-            w[2 * dof : 4 * dof],
-            w[3 * dof : 5 * dof],
-            state_min.tolist(),
-            state_max.tolist(),
+        self._hot = _StepBuffers(
+            dest_min=self.model.position_min.tolist(),
+            dest_max=self.model.position_max.tolist(),
+            shape=(dof,),
+            slow_period=cfg.slow_period,
+            q_dest_block=self._q_dest,
+            servo_matrix=servo_matrix,
+            servo_input=w[0 : 4 * dof],
+            tau_motor=self._tau_motor,
+            tau_max=self._tau_max,
+            tau_min=-self._tau_max,
+            dq=self._dq,
+            inverse_coulomb_velocity=1.0 / cfg.coulomb_velocity,
+            coulomb_shape=self._coulomb_shape,
+            net_matrix=net_matrix,
+            net_input=w[3 * dof : 8 * dof],
+            tau_net=self._tau_net,
+            model=self._model,
+            data=self._data,
+            q=self._q,
+            ddq=self._ddq,
+            integrator=integrator,
+            increment=np.zeros(2 * dof),
+            state=w[2 * dof : 4 * dof],
+            integrator_input=w[3 * dof : 5 * dof],
+            state_min=state_min.tolist(),
+            state_max=state_max.tolist(),
         )
         self._q[:] = self.model.homes["zero"]
         self._place_patient()
@@ -226,7 +262,7 @@ class PinocchioArm:
             integrator_input,
             state_min,
             state_max,
-        ) = self._hot
+        ) = self._hot  # positional unpacking: locals are faster than attributes
         # Fast path of check_joint_positions; any doubt goes to the full check and its message.
         if not (
             isinstance(q_dest, np.ndarray)
