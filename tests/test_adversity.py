@@ -9,7 +9,7 @@ the connection is failed (every later call raises KstStateError) rather than out
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Awaitable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -18,6 +18,7 @@ import pytest
 from proxy import FaultProxy, Faults, ScriptedServer, containing, every_line, nth, replace_line
 
 import kstpy
+from fake_robot.server import FakeRobotServer
 from kstpy.connection import ConnectionState
 from kstpy.errors import (
     KstConnectionLostError,
@@ -254,3 +255,38 @@ async def test_every_servo_step_ends_in_a_typed_error_within_its_timeout(
         with pytest.raises(KstError):
             await guarded(servo.step(np.zeros(7)))
         await assert_unusable(rig.robot)
+
+
+# --- the real simulator behind the proxy ------------------------------------------------
+
+
+async def test_servo_streaming_to_the_simulator_survives_split_replies(
+    start_fake_robot: Callable[..., Awaitable[FakeRobotServer]],
+) -> None:
+    server = await start_fake_robot(clock="lockstep")
+    async with FaultProxy(server.port) as proxy:
+        proxy.to_client = Faults(split=5)
+        proxy.to_server = Faults(split=3)
+        robot = await kstpy.connect("127.0.0.1", proxy.port, timeout=3.0, settle_time=0.0)
+        async with robot:
+            q0 = await robot.get_joint_positions()
+            async with robot.direct_servo_joints() as servo:
+                for _ in range(20):
+                    q = await servo.step(q0 + 0.01)
+            await robot.move_ptp_joints(q0, rel_vel=0.5)
+            np.testing.assert_allclose(await robot.get_joint_positions(), q0, atol=2e-3)
+        assert q.shape == (7,)
+
+
+async def test_a_cut_to_the_simulator_mid_servo_fails_the_step(
+    start_fake_robot: Callable[..., Awaitable[FakeRobotServer]],
+) -> None:
+    server = await start_fake_robot(clock="lockstep")
+    async with FaultProxy(server.port) as proxy:
+        robot = await kstpy.connect("127.0.0.1", proxy.port, timeout=TIMEOUT, settle_time=0.0)
+        servo = await robot.direct_servo_joints().start()
+        q0 = await servo.step(await robot.get_joint_positions())
+        proxy.to_client = Faults(cut_after=0)
+        with pytest.raises(KstConnectionLostError):
+            await guarded(servo.step(q0))
+        await assert_unusable(robot)

@@ -6,6 +6,7 @@ records every request line; tests override single replies (``nak``, ``interrupte
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections.abc import AsyncIterator
 
@@ -16,7 +17,7 @@ from proxy import Reply, ScriptedServer, table_responder
 import kstpy
 from kstpy import MotionResult, Pose, TorqueCondition
 from kstpy.connection import ConnectionState
-from kstpy.errors import KstProtocolError, KstRefusedError
+from kstpy.errors import KstConnectionLostError, KstProtocolError, KstRefusedError
 from kstpy.kinematics_frames import FLANGE
 
 Q = np.array([0.1, -0.2, 0.3, -1.5, 0.0, 1.2, -0.5])
@@ -329,3 +330,23 @@ async def test_precise_hand_guiding_refuses_a_far_com(
     with pytest.raises(ValueError, match="500 mm"):
         await robot.precise_hand_guiding(tool_weight=1.0, tool_com=(0.0, 0.0, 600.0))
     assert server.received == []
+
+
+async def test_closing_during_a_motion_fails_it_and_sends_end(server: ScriptedServer) -> None:
+    started = asyncio.Event()
+    table = table_responder({"doPTPinJS": b"done\n"})
+
+    def respond(line: str) -> Reply:
+        if line == "doPTPinJS":
+            started.set()
+        return table(line)
+
+    server.responder = respond
+    robot = await kstpy.connect("127.0.0.1", server.port, timeout=1.0)
+    motion = asyncio.ensure_future(robot.move_ptp_joints(Q))
+    await asyncio.wait_for(started.wait(), 1.0)
+    await robot.close()
+    with pytest.raises(KstConnectionLostError):
+        await motion
+    await asyncio.wait_for(server.disconnected.wait(), 1.0)
+    assert server.received[-1] == "end"
