@@ -303,12 +303,14 @@ class Connection(asyncio.Protocol):
             timer.cancel()
             if not waiter.done() or waiter.cancelled():
                 self._remove_waiter(waiter)
+        if self._loop.time() >= deadline:
+            # Handed over at the deadline: sending now would fail the connection for nothing.
+            self._release()
+            raise _slot_timeout()
 
     def _expire_slot_waiter(self, waiter: asyncio.Future[None]) -> None:
         if not waiter.done():
-            waiter.set_exception(
-                KstTimeoutError("timed out waiting for another call to finish; nothing was sent")
-            )
+            waiter.set_exception(_slot_timeout())
         self._remove_waiter(waiter)
 
     def _remove_waiter(self, waiter: asyncio.Future[None]) -> None:
@@ -496,6 +498,10 @@ class Connection(asyncio.Protocol):
         waiter = self._drain_waiter
         if waiter is not None and not waiter.done():
             waiter.set_result(None)
+
+
+def _slot_timeout() -> KstTimeoutError:
+    return KstTimeoutError("timed out waiting for another call to finish; nothing was sent")
 
 
 class Transaction:
