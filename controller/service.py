@@ -37,7 +37,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -635,8 +635,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     configure_logging(config.logging.level, json=config.logging.json_lines)
     report_theorems(config)
-    asyncio.run(run_daemon(config))
+    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
+        runner.run(run_daemon(config))
     return 0
+
+
+def _loop_factory() -> Callable[[], asyncio.AbstractEventLoop] | None:
+    """uvloop where it is installed: its servo round trips match a blocking socket's
+    (docs/kstpy.md); the pacer keeps its own clock, so uvloop's 1 ms timer resolution is fine."""
+    try:
+        import uvloop
+    except ImportError:
+        return None
+    return uvloop.new_event_loop
 
 
 def validate_laws(config: Config) -> None:
