@@ -1,0 +1,441 @@
+"""One learning run on the simulated robot through the real stack, recorded to a ``.npz`` file.
+
+A run is one law variant on one trajectory with one patient seed. It starts ``python -m
+fake_robot --port 0 --clock lockstep --arm dynamic --patient NAME --seed S`` as a subprocess,
+connects with :func:`kstpy.connect` over TCP on loopback, and drives
+:meth:`controller.engine.IterationEngine.run_iteration` exactly as the daemon does
+(:class:`controller.service.Daemon`): a :class:`~controller.config.Config` from
+``configs/sim.yaml`` (``pace: asap``), :class:`~controller.safety.SafetyLimits` from the robot
+model, the input guard and the target gate of the engine, then ``law.update(state.with_input(
+u_sent), y)``. Nothing here simulates anything: the plant is the simulator's Pinocchio arm with
+its patient, reached through the KST protocol.
+
+Common random numbers. The patient draws a new variation at every servo start, from its seed, in
+order. Every run starts a fresh simulator with the run's seed, so iteration k of every variant
+meets the same patient session k: differences between variants at one seed are the laws', not
+the draws'.
+
+Shift identification (``identify_shift``). The first iteration runs u_1; the delay is then
+identified from its recorded input and output with :func:`controller.laws.identify_delay`, and
+the law is made with ``shift`` = the identified delay before its first update. The first
+iteration's input does not depend on the law, so nothing is lost by deciding after it.
+
+Replay (``replay_iterations``). After the learning iterations, the input the law holds is sent
+that many more times without learning, each time meeting a new patient session. The spread of
+those outputs is what no fixed input can remove: the noise floor set by the patient's fresh
+disturbance in every iteration.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+import kstpy
+from controller.config import Config, load_config
+from controller.engine import IterationAborted, IterationEngine
+from controller.laws import identify_delay, law_from_config
+from controller.safety import SafetyLimits, SafetyViolation
+from controller.trajectories import initial_input, load_trajectory
+from kstpy.errors import KstError
+from kstpy.models import load_model
+
+__all__ = [
+    "MAX_DELAY",
+    "SIM_CONFIG",
+    "RunRecord",
+    "RunSpec",
+    "SimulatorError",
+    "Variant",
+    "run",
+]
+
+FloatArray = NDArray[np.float64]
+
+SIM_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "sim.yaml"
+"""The daemon configuration for the lockstep simulator (pacing, safety, timeouts)."""
+MAX_DELAY = 5
+"""Largest delay [samples] the identification considers."""
+STARTUP_TIMEOUT_S = 60.0
+"""Longest wait for the simulator's listening line."""
+RECORD_FORMAT = "robot-run/1"
+
+
+class SimulatorError(RuntimeError):
+    """The simulator subprocess did not start."""
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A learning law with its parameters, first input and shift rule.
+
+    Attributes
+    ----------
+    name : str
+        Key in tables, files and figures (``uchailc``, ``mfailc_matched_improved``, ...).
+    law : {"uchailc", "mfailc"}
+    params : mapping
+        Law parameters by configuration key (:func:`controller.laws.law_from_config`); the shift
+        is set here unless ``identify_shift``.
+    initial_input : {"posture", "desired"}
+        u_1: the paper's constant posture of the task, or the desired trajectory.
+    identify_shift : bool
+        Identify the delay on iteration 1 and use it as the law's shift.
+    label : str
+        One line for tables and legends.
+    """
+
+    name: str
+    law: str
+    params: Mapping[str, Any]
+    initial_input: str
+    identify_shift: bool
+    label: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types, for the JSON document."""
+        return {
+            "law": self.law,
+            "params": {key: _plain(value) for key, value in self.params.items()},
+            "initial_input": self.initial_input,
+            "identify_shift": self.identify_shift,
+            "label": self.label,
+        }
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What one run does and where it writes its record.
+
+    Attributes
+    ----------
+    variant : Variant
+    trajectory : str
+        ``circle`` or ``drinking`` (a name :func:`controller.trajectories.load_trajectory` knows).
+    seed : int
+        The patient model's seed.
+    iterations : int
+        Learning iterations.
+    out_dir : Path
+        Folder of the record file.
+    patient : str
+        Patient preset of the simulator.
+    samples : int or None
+        Use only the first ``samples`` samples of the trajectory (short test runs); None: all.
+    replay_iterations : int
+        Iterations of the last input without learning, after the learning iterations.
+    config_path : Path
+        Daemon configuration the engine and the limits come from.
+    """
+
+    variant: Variant
+    trajectory: str
+    seed: int
+    iterations: int
+    out_dir: Path
+    patient: str = "stroke-mild"
+    samples: int | None = None
+    replay_iterations: int = 0
+    config_path: Path = SIM_CONFIG
+
+    @property
+    def path(self) -> Path:
+        """The record file of this run."""
+        return self.out_dir / f"{self.trajectory}-{self.variant.name}-seed{self.seed}.npz"
+
+
+@dataclass(frozen=True, eq=False)
+class RunRecord:
+    """Everything one run measured.
+
+    Attributes
+    ----------
+    variant, trajectory : str
+    seed : int
+    y_d : ndarray, shape (T, 7), rad
+        Desired joint trajectory.
+    u : ndarray, shape (K, T, 7), rad
+        Inputs that reached the wire in the K completed learning iterations.
+    y : ndarray, shape (K, T, 7), rad
+        Joints measured in those iterations.
+    replay_y : ndarray, shape (R, T, 7), rad
+        Joints measured while the input ``replay_u`` was replayed without learning (R may be 0).
+    replay_u : ndarray, shape (T, 7), rad
+        The replayed input (the input the law held after the last learning iteration).
+    shift : int
+        Learning shift the law used, samples.
+    delay : int or None
+        Identified delay (None when not identified).
+    delay_confidence : float
+        Its confidence (NaN when not identified).
+    delay_scores : ndarray, shape (MAX_DELAY + 1,) or (0,)
+    saturated : ndarray, shape (K,), int
+        Samples of each input that the guard changed.
+    iterations_planned : int
+    aborted : str
+        Why the run ended early ("" when it did not).
+    wall_time_s : float
+    """
+
+    variant: str
+    trajectory: str
+    seed: int
+    y_d: FloatArray
+    u: FloatArray
+    y: FloatArray
+    replay_y: FloatArray
+    replay_u: FloatArray
+    shift: int
+    delay: int | None
+    delay_confidence: float
+    delay_scores: FloatArray
+    saturated: NDArray[np.int64]
+    iterations_planned: int
+    aborted: str = ""
+    wall_time_s: float = field(default=0.0)
+
+    @property
+    def completed(self) -> int:
+        """Learning iterations completed."""
+        return int(self.y.shape[0])
+
+    def save(self, path: Path) -> None:
+        """Write the record as one ``.npz`` (temporary file, then rename)."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        with tmp.open("wb") as handle:
+            np.savez_compressed(
+                handle,
+                format=np.array(RECORD_FORMAT),
+                variant=np.array(self.variant),
+                trajectory=np.array(self.trajectory),
+                seed=np.array(self.seed),
+                y_d=self.y_d,
+                u=self.u,
+                y=self.y,
+                replay_y=self.replay_y,
+                replay_u=self.replay_u,
+                shift=np.array(self.shift),
+                delay=np.array(-1 if self.delay is None else self.delay),
+                delay_confidence=np.array(self.delay_confidence),
+                delay_scores=self.delay_scores,
+                saturated=self.saturated,
+                iterations_planned=np.array(self.iterations_planned),
+                aborted=np.array(self.aborted),
+                wall_time_s=np.array(self.wall_time_s),
+            )
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: Path) -> RunRecord:
+        """Read a record written by :meth:`save`.
+
+        Raises
+        ------
+        ValueError
+            If the file is not a run record.
+        """
+        with np.load(path, allow_pickle=False) as data:
+            if "format" not in data or str(data["format"]) != RECORD_FORMAT:
+                raise ValueError(f"{path}: not a {RECORD_FORMAT} record")
+            delay = int(data["delay"])
+            return cls(
+                variant=str(data["variant"]),
+                trajectory=str(data["trajectory"]),
+                seed=int(data["seed"]),
+                y_d=data["y_d"],
+                u=data["u"],
+                y=data["y"],
+                replay_y=data["replay_y"],
+                replay_u=data["replay_u"],
+                shift=int(data["shift"]),
+                delay=None if delay < 0 else delay,
+                delay_confidence=float(data["delay_confidence"]),
+                delay_scores=data["delay_scores"],
+                saturated=data["saturated"],
+                iterations_planned=int(data["iterations_planned"]),
+                aborted=str(data["aborted"]),
+                wall_time_s=float(data["wall_time_s"]),
+            )
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_plain(item) for item in value]
+    return value
+
+
+def start_simulator(
+    seed: int, patient: str, log_path: Path
+) -> tuple[subprocess.Popen[str], str, int]:
+    """Start the lockstep dynamic simulator on a free loopback port.
+
+    Returns
+    -------
+    process, host, port
+
+    Raises
+    ------
+    SimulatorError
+        If it exits or prints something else than its listening line first.
+    """
+    command = [
+        sys.executable,
+        "-m",
+        "fake_robot",
+        "--host",
+        "127.0.0.1",
+        "--port",
+        "0",
+        "--clock",
+        "lockstep",
+        "--arm",
+        "dynamic",
+        "--patient",
+        patient,
+        "--seed",
+        str(seed),
+    ]
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with log_path.open("w") as log:
+        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log, text=True)
+    line = _first_line(process, STARTUP_TIMEOUT_S)
+    prefix = "kst-fake-robot listening on "
+    if not line.startswith(prefix):
+        stop_simulator(process)
+        raise SimulatorError(f"simulator did not start: {line!r}; see {log_path}")
+    host, port = line[len(prefix) :].strip().rsplit(":", 1)
+    return process, host, int(port)
+
+
+def _first_line(process: subprocess.Popen[str], timeout: float) -> str:
+    lines: list[str] = []
+
+    def read() -> None:
+        assert process.stdout is not None
+        lines.append(process.stdout.readline())
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    reader.join(timeout)
+    return lines[0] if lines else ""
+
+
+def stop_simulator(process: subprocess.Popen[str], timeout: float = 10.0) -> None:
+    """SIGTERM the simulator and wait; SIGKILL if it does not end."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    if process.stdout is not None:
+        process.stdout.close()
+
+
+def limits_from_config(config: Config) -> SafetyLimits:
+    """The safety limits exactly as the daemon derives them from its configuration."""
+    return SafetyLimits.from_model(
+        load_model(config.robot.model),
+        position_margin=float(np.deg2rad(config.safety.position_margin_deg)),
+        velocity_fraction=config.safety.velocity_fraction,
+        period=config.control.period,
+        tracking_error_max=config.safety.tracking_error_max_rad,
+    )
+
+
+def run(spec: RunSpec) -> RunRecord:
+    """Do one run on its own simulator subprocess; save and return its record.
+
+    A run that the engine aborts (safety, timeout) is recorded up to its last completed
+    iteration, with the reason in ``aborted``.
+    """
+    started = time.monotonic()
+    process, host, port = start_simulator(
+        spec.seed, spec.patient, spec.path.with_suffix(".simulator.log")
+    )
+    try:
+        config = load_config(spec.config_path, {"robot.host": host, "robot.port": port})
+        record = asyncio.run(_run_async(spec, config))
+    finally:
+        stop_simulator(process)
+    record = replace(record, wall_time_s=time.monotonic() - started)
+    record.save(spec.path)
+    return record
+
+
+async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
+    variant = spec.variant
+    trajectory = load_trajectory(spec.trajectory, config.trajectories_dir)
+    samples = trajectory.q.shape[0] if spec.samples is None else spec.samples
+    y_d = np.array(trajectory.q[:samples])
+    u1 = np.array(initial_input(trajectory, variant.initial_input)[:samples])
+    engine = IterationEngine(config, limits_from_config(config))
+    params = dict(variant.params)
+    law = law_from_config(variant.law, params, n_joints=7)
+    state = law.initial_state(u1, y_d)
+    stop = asyncio.Event()
+    inputs: list[FloatArray] = []
+    outputs: list[FloatArray] = []
+    saturated: list[int] = []
+    replay: list[FloatArray] = []
+    delay = None
+    confidence = float("nan")
+    scores = np.zeros(0)
+    aborted = ""
+    robot = await kstpy.connect(
+        config.robot.host,
+        port=config.robot.port,
+        timeout=config.robot.reply_timeout,
+        motion_timeout=config.robot.motion_timeout,
+        settle_time=0.0,
+    )
+    try:
+        for k in range(1, spec.iterations + 1):
+            data = await engine.run_iteration(robot, np.asarray(state.u), y_d, stop=stop)
+            inputs.append(data.u_sent)
+            outputs.append(data.y)
+            saturated.append(data.guard.samples_saturated)
+            if k == 1 and variant.identify_shift:
+                estimate = identify_delay(data.u_sent, data.y, MAX_DELAY)
+                delay, confidence, scores = estimate.delay, estimate.confidence, estimate.scores
+                params["shift"] = estimate.delay
+                law = law_from_config(variant.law, params, n_joints=7)
+                state = law.initial_state(u1, y_d)
+            state = law.update(state.with_input(data.u_sent), data.y)
+        for _ in range(spec.replay_iterations):
+            data = await engine.run_iteration(robot, np.asarray(state.u), y_d, stop=stop)
+            replay.append(data.y)
+    except (IterationAborted, SafetyViolation, KstError) as exc:
+        aborted = f"iteration {len(outputs) + len(replay) + 1}: {exc}"
+    finally:
+        await robot.close()
+    shape = (0, *y_d.shape)
+    return RunRecord(
+        variant=variant.name,
+        trajectory=spec.trajectory,
+        seed=spec.seed,
+        y_d=y_d,
+        u=np.array(inputs) if inputs else np.zeros(shape),
+        y=np.array(outputs) if outputs else np.zeros(shape),
+        replay_y=np.array(replay) if replay else np.zeros(shape),
+        replay_u=np.array(state.u),
+        shift=int(params.get("shift", 0)),
+        delay=delay,
+        delay_confidence=confidence,
+        delay_scores=np.asarray(scores, dtype=np.float64),
+        saturated=np.array(saturated, dtype=np.int64),
+        iterations_planned=spec.iterations,
+        aborted=aborted,
+    )
