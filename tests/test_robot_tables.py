@@ -1,0 +1,238 @@
+"""The robot experiment (controller.experiments.robot_tables) on a tiny run through the real stack.
+
+One module-wide run: seed 0, 3 iterations of the first 60 samples of both trajectories, the
+paper's UCHAILC and the improved one (2 replays), each on its own lockstep simulator subprocess
+over TCP. The tests check that what it writes is what the recorded arrays say.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from controller.experiments import robot_tables
+from controller.experiments.robot_runs import MAX_DELAY, RunRecord
+from controller.laws import identify_delay
+from controller.metrics import iteration_metrics
+
+VARIANTS = ("uchailc", "uchailc_improved")
+ITERATIONS = 3
+SAMPLES = 60
+RATE_FLOOR = 0.05
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    root = tmp_path_factory.mktemp("robot_tables")
+    out, work = root / "out", root / "work"
+    status = robot_tables.main(
+        [
+            "--seeds",
+            "1",
+            "--iterations",
+            str(ITERATIONS),
+            "--samples",
+            str(SAMPLES),
+            "--replay",
+            "2",
+            "--variants",
+            *VARIANTS,
+            "--out",
+            str(out),
+            "--work-dir",
+            str(work),
+            "--no-figures",
+        ]
+    )
+    assert status == 0
+    return {
+        "out": out,
+        "work": work,
+        "json": json.loads((out / "tables.json").read_text()),
+        "markdown": (out / "tables.md").read_text(),
+    }
+
+
+def _record(work: Path, trajectory: str, variant: str) -> RunRecord:
+    return RunRecord.load(work / f"{trajectory}-{variant}-seed0.npz")
+
+
+def test_every_run_is_recorded_with_its_inputs_and_outputs(experiment: dict[str, Any]) -> None:
+    for trajectory in ("circle", "drinking"):
+        for variant in VARIANTS:
+            record = _record(experiment["work"], trajectory, variant)
+            assert record.aborted == ""
+            assert record.u.shape == record.y.shape == (ITERATIONS, SAMPLES, 7)
+            assert record.y_d.shape == (SAMPLES, 7)
+            expected_replays = 2 if variant == robot_tables.REPLAY_VARIANT else 0
+            assert record.replay_y.shape == (expected_replays, SAMPLES, 7)
+
+
+def test_json_metrics_equal_metrics_recomputed_from_the_records(
+    experiment: dict[str, Any],
+) -> None:
+    runs = experiment["json"]["runs"]
+    assert len(runs) == 4
+    for entry in runs:
+        record = _record(experiment["work"], entry["trajectory"], entry["variant"])
+        for k in range(ITERATIONS):
+            metrics = iteration_metrics(record.y[k], record.y_d, rate_floor=RATE_FLOOR)
+            assert entry["max_error_rate"][k] == metrics.max_error_rate.tolist()
+            assert entry["max_abs_error_rad"][k] == metrics.max_abs_error_rad.tolist()
+
+
+def test_markdown_table_shows_the_recomputed_rates(experiment: dict[str, Any]) -> None:
+    text = experiment["markdown"]
+    for trajectory in ("circle", "drinking"):
+        record = _record(experiment["work"], trajectory, "uchailc")
+        rate = iteration_metrics(record.y[-1], record.y_d, rate_floor=RATE_FLOOR).max_error_rate
+        section = text.split("#### uchailc: ")[1].split("####")[0]
+        for joint in range(7):
+            row = re.search(rf"\| {trajectory} \| j{joint + 1} \| ([0-9.]+) \|", section)
+            assert row is not None
+            assert row.group(1) == f"{rate[joint]:.4f}"
+
+
+def test_iterations_to_reach_are_recomputed_from_the_records(experiment: dict[str, Any]) -> None:
+    tables = experiment["json"]["tables"]
+    for trajectory in ("circle", "drinking"):
+        for variant in VARIANTS:
+            record = _record(experiment["work"], trajectory, variant)
+            metrics = [iteration_metrics(y, record.y_d, rate_floor=RATE_FLOOR) for y in record.y]
+            below = [bool(np.all(m.max_abs_error_rad < np.deg2rad(0.5))) for m in metrics]
+            expected = below.index(True) + 1 if True in below else None
+            entry = tables[trajectory][variant]
+            assert entry["iterations_to_abs"]["per_seed"] == [expected]
+            assert entry["max_error_rate_median"][str(ITERATIONS)] == (
+                metrics[-1].max_error_rate.tolist()
+            )
+
+
+def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
+    doc = experiment["json"]
+    assert doc["format"] == "robot-tables/1"
+    assert set(doc) == {
+        "format",
+        "settings",
+        "thresholds",
+        "table_iterations",
+        "variants",
+        "runs",
+        "tables",
+    }
+    assert set(doc["settings"]) == {
+        "command",
+        "created",
+        "git_commit",
+        "seeds",
+        "iterations",
+        "replay_iterations",
+        "replay_variant",
+        "samples",
+        "patient",
+        "simulator",
+        "rate_floor_rad",
+        "run_time_s",
+        "run_cpu_s",
+    }
+    assert doc["thresholds"] == {"max_error_rate": 0.01, "max_abs_error_deg": 0.5}
+    assert doc["table_iterations"] == [ITERATIONS]
+    assert set(doc["variants"]) == set(VARIANTS)
+    assert set(doc["variants"]["uchailc"]) == {
+        "law",
+        "params",
+        "initial_input",
+        "identify_shift",
+        "label",
+    }
+    assert set(doc["runs"][0]) == {
+        "trajectory",
+        "variant",
+        "seed",
+        "completed",
+        "aborted",
+        "shift",
+        "delay",
+        "delay_confidence",
+        "saturated_samples",
+        "wall_time_s",
+        "max_error_rate",
+        "max_abs_error_rad",
+    }
+    assert set(doc["tables"]) == {"circle", "drinking"}
+    assert set(doc["tables"]["circle"]["uchailc"]) == {
+        "seeds",
+        "completed",
+        "max_error_rate_median",
+        "max_abs_error_rad_median",
+        "median_rate_per_iteration",
+        "median_abs_error_rad_per_iteration",
+        "iterations_to_rate",
+        "iterations_to_abs",
+        "shifts",
+        "delays",
+        "saturated_samples",
+        "aborted",
+        "floor_rate",
+        "floor_abs_rad",
+    }
+    rates = doc["tables"]["circle"]["uchailc"]["median_rate_per_iteration"]
+    assert np.shape(rates) == (ITERATIONS, 7)
+
+
+def test_improved_shift_is_identified_from_the_first_iteration(
+    experiment: dict[str, Any],
+) -> None:
+    for trajectory in ("circle", "drinking"):
+        record = _record(experiment["work"], trajectory, "uchailc_improved")
+        estimate = identify_delay(record.u[0], record.y[0], MAX_DELAY)
+        assert record.delay == estimate.delay
+        assert record.shift == estimate.delay
+        assert record.delay_confidence == estimate.confidence
+        assert _record(experiment["work"], trajectory, "uchailc").shift == 0
+
+
+def test_the_paper_input_starts_at_the_task_posture(experiment: dict[str, Any]) -> None:
+    record = _record(experiment["work"], "circle", "uchailc")
+    posture = np.array([0.0, 0.64, 0.0, -1.04, 0.0, 1.46, 0.0])
+    np.testing.assert_array_equal(record.u[0], np.repeat(posture[None], SAMPLES, axis=0))
+    improved = _record(experiment["work"], "circle", "uchailc_improved")
+    np.testing.assert_array_equal(improved.u[0], improved.y_d)
+
+
+def test_figures_render_from_the_records(experiment: dict[str, Any], tmp_path: Path) -> None:
+    status = robot_tables.main(
+        [
+            "--seeds",
+            "1",
+            "--iterations",
+            str(ITERATIONS),
+            "--samples",
+            str(SAMPLES),
+            "--variants",
+            *VARIANTS,
+            "--out",
+            str(tmp_path),
+            "--work-dir",
+            str(experiment["work"]),
+            "--render-only",
+        ]
+    )
+    assert status == 0
+    names = sorted(path.name for path in tmp_path.glob("*.png"))
+    assert names == [
+        "fig10_drinking_joints.png",
+        "fig3_gmr_drinking.png",
+        "fig6_max_error.png",
+        "fig7_circle_joints.png",
+        "fig8_circle_input_a4.png",
+        "fig9_circle_cartesian.png",
+    ]
+    assert all((tmp_path / name).stat().st_size < 300_000 for name in names)
+    rendered = json.loads((tmp_path / "tables.json").read_text())
+    assert rendered["runs"] == experiment["json"]["runs"]
