@@ -535,13 +535,13 @@ class _Session:
         if wire == "end":
             raise _SessionEnd("end")
         if wire == "jf_" or wire.startswith("jp"):
+            self._sample()
             if not self._write_vector(command, self.registers.jpos, values, self._joint_problem):
                 return
-            self._sample()
         elif wire.startswith("vel"):
+            self._sample()
             if not self._write_vector(command, self.registers.jvel, values, self._velocity_problem):
                 return
-            self._sample()
         elif wire.startswith("cArtixanPosition"):
             register = {
                 "cArtixanPosition_": self.registers.eef_pos,
@@ -551,16 +551,21 @@ class _Session:
             if not self._write_vector(command, register, values, _finite_problem):
                 return
         elif wire.startswith("DcSe"):
+            self._sample()
             if not self._cartesian_sample(command, values):
                 return
-            self._sample()
         elif wire == "stopDirectServoJoints":
             self._stop_servo()
             return
         self._reply(command)
 
     def _sample(self) -> None:
-        """A servo sample: in lockstep, one control period passes before the reply."""
+        """A servo sample arrives: in lockstep, the period since the previous one passes first.
+
+        The physics advances one period toward the previous target, then the new target is
+        written and the reply reports the state at the sample's arrival, as on the real robot,
+        where the reader thread answers at once: u(t) first shows in the reply to sample t+1.
+        """
         if self.mode in _SERVO_MODES:
             self.clock.on_servo_sample()
 

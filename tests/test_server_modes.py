@@ -142,12 +142,14 @@ async def test_a_direct_servo_step_response_follows_the_step_shaping_law(
     q0 = np.array(TUTORIAL)
     target = q0 + np.array([0.05, -0.03, 0.02, 0.01, -0.05, 0.04, 0.005])
     assert await client.request("startDirectServoJoints") == b"done\n"
-    expected, elapsed_ms = q0, 0
-    for sample in range(1, 31):
+    expected, elapsed_ms = q0, math.floor(1000.0 / 30.0 + 1e-9)
+    for sample in range(1, 32):
         measured = np.array(reply_numbers(await client.request(wire("jpJP_", list(target)))))
-        steps = math.floor(sample * 1000.0 / 30.0 + 1e-9) - elapsed_ms
-        expected, elapsed_ms = shaped_step_response(expected, target, steps), elapsed_ms + steps
+        # the reply reports the state at the sample's arrival: periods 1 .. sample-1 toward the
+        # target have passed (the first period ran toward the start position, where the arm was)
         assert measured == pytest.approx(expected, abs=1e-10)
+        steps = math.floor((sample + 1) * 1000.0 / 30.0 + 1e-9) - elapsed_ms
+        expected, elapsed_ms = shaped_step_response(expected, target, steps), elapsed_ms + steps
     assert np.abs(measured - target).max() < 0.02
 
 
@@ -171,9 +173,10 @@ async def test_velocity_mode_integrates_the_commanded_velocity(
     client = await raw_client(fake_robot.port)
     assert await client.request("stVelDcJoint_") == b"done\n"
     velocity = [0.3, 0.0, -0.2, 0.0, 0.0, 0.0, 0.1]
-    for _ in range(3):
+    for _ in range(4):
         measured = reply_numbers(await client.request(wire("velJDCJP_", velocity)))
-    # 100 steps; trapezoidal rule: the first step averages 0 and v.
+    # the first period runs at the reset velocity 0; then 100 steps at v, the first of which
+    # averages 0 and v (trapezoidal rule)
     expected = np.array(TUTORIAL) + np.array(velocity) * (100 - 0.5) * 1e-3
     assert measured == pytest.approx(expected, abs=1e-12)
     assert await client.request("stopDirectServoJoints") == b"done\n"
