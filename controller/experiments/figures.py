@@ -53,7 +53,13 @@ def _pyplot() -> Any:
 
 
 def _save(fig: Any, path: Path) -> Path:
-    fig.savefig(path, dpi=DPI)
+    """Write the figure as a 256-colour PNG (a third of the size of a true-colour one)."""
+    from PIL import Image
+
+    fig.set_dpi(DPI)
+    fig.canvas.draw()
+    image = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB")
+    image.quantize(colors=256).save(path, optimize=True)
     _pyplot().close(fig)
     return path
 
@@ -95,33 +101,47 @@ def draw_joints(records: Sequence[RunRecord], trajectory: str, path: Path, title
             if joint == 0:
                 ax.set_title(f"{variant} (seed {record.seed})", fontsize=9)
         axes[-1, column].set_xlabel("t [s]", fontsize=8)
-    axes[0, -1].legend(fontsize=6, ncol=2, loc="best")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.03, 1.0, 1.0))
     return _save(fig, path)
 
 
 def draw_input(records: Sequence[RunRecord], trajectory: str, joint: int, path: Path) -> Path:
-    """The input of one joint over iterations (the paper's Fig. 8)."""
+    """The input of one joint over iterations (the paper's Fig. 8).
+
+    Top: the input u_k; bottom: what the law has learned on top of the desired angle, u_k - y_d,
+    which the top row cannot resolve once the input is close to y_d.
+    """
     plt = _pyplot()
     shown = [v for v in COMPARED if _first_seed(records, trajectory, v) is not None]
-    fig, axes = plt.subplots(1, len(shown), figsize=(4.0 * len(shown), 3.4), squeeze=False)
+    fig, axes = plt.subplots(
+        2, len(shown), figsize=(4.0 * len(shown), 5.6), squeeze=False, sharex=True
+    )
     for column, variant in enumerate(shown):
         record = _first_seed(records, trajectory, variant)
         assert record is not None
-        ax = axes[0, column]
         t = np.arange(record.y_d.shape[0]) / 30.0
+        desired = record.y_d[:, joint]
         ks = [k for k in SHOWN_ITERATIONS if k <= record.completed]
         for k, colour in zip(ks, _iteration_colours(len(ks)), strict=True):
-            ax.plot(t, np.rad2deg(record.u[k - 1, :, joint]), color=colour, lw=0.9, label=f"k={k}")
-        ax.plot(t, np.rad2deg(record.y_d[:, joint]), color="black", lw=0.8, ls=":", label="y_d")
-        ax.set_title(f"{variant} (seed {record.seed})", fontsize=9)
-        ax.set_xlabel("t [s]", fontsize=8)
-        ax.tick_params(labelsize=7)
+            u = record.u[k - 1, :, joint]
+            axes[0, column].plot(t, np.rad2deg(u), color=colour, lw=0.9, label=f"k = {k}")
+            if k > 1 or variant.endswith("improved"):
+                axes[1, column].plot(t, np.rad2deg(u - desired), color=colour, lw=0.8)
+        axes[0, column].plot(t, np.rad2deg(desired), color="black", lw=0.8, ls=":", label="y_d")
+        axes[0, column].set_title(f"{variant} (seed {record.seed})", fontsize=9)
+        axes[1, column].set_xlabel("t [s]", fontsize=8)
+        for row in range(2):
+            axes[row, column].tick_params(labelsize=7)
+            axes[row, column].grid(True, alpha=0.3)
     axes[0, 0].set_ylabel(f"u of A{joint + 1} [deg]", fontsize=8)
-    axes[0, -1].legend(fontsize=6, ncol=2)
+    axes[1, 0].set_ylabel(f"u - y_d of A{joint + 1} [deg]", fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=7)
     fig.suptitle(f"{trajectory}: control input of joint {joint + 1} over iterations", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.05, 1.0, 1.0))
     return _save(fig, path)
 
 
