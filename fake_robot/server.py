@@ -93,6 +93,8 @@ JOINT_TOLERANCE_RAD = math.radians(0.1)
 """Conditional joint PTP: farther than this from the target counts as interrupted."""
 CARTESIAN_TOLERANCE_MM = 0.2
 """Conditional Cartesian motion: farther than this from the target counts as interrupted."""
+MAX_MOTION_S = 300.0
+"""Default mode: a point-to-point motion that would take longer is refused (``done``, ``nak``)."""
 CARTESIAN_SETTLE_S = 0.02
 """Conditional Cartesian motion: the Java server waits this long before checking the position."""
 TOOL_PAYLOAD_MAX_KG = 7.0
@@ -452,7 +454,7 @@ class _Session:
                     _log.warning("line.dropped", reason="longer than the line limit")
                 if not self.reader_dead:
                     for raw in lines:
-                        self.handle_line(raw)
+                        self._handle_guarded(raw)
                         if self.reader_dead:
                             break
                 await writer.drain()
@@ -460,6 +462,15 @@ class _Session:
             return str(end)
         except ConnectionError as exc:
             return type(exc).__name__
+
+    def _handle_guarded(self, raw: bytes) -> None:
+        """:meth:`handle_line`, with an unexpected error logged instead of ending the session."""
+        try:
+            self.handle_line(raw)
+        except _SessionEnd:
+            raise
+        except Exception:  # a bug must not cost the client its connection; it is logged
+            _log.exception("request.failed", line=raw[:80].decode("latin-1"))
 
     def write(self, data: bytes) -> None:
         """Send one reply in one write."""
@@ -882,6 +893,10 @@ class _Session:
         if not (conditional and not conditions):
             try:
                 motion = await self._plan(wire, conditions)
+                if motion.duration > MAX_MOTION_S and not self.faithful:
+                    raise MotionPlanningError(
+                        f"the motion would take {motion.duration:.0f} s, over {MAX_MOTION_S:.0f} s"
+                    )
             except (MotionPlanningError, ValueError) as exc:
                 _log.warning("motion.refused", command=wire, reason=str(exc))
                 outcome = _NAK

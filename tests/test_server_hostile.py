@@ -8,14 +8,17 @@ from __future__ import annotations
 
 import asyncio
 import random
+import re
 from collections.abc import Awaitable, Callable
 
 import numpy as np
 import pytest
 from conftest import RawClient, StartFakeRobot, reply_numbers
+from structlog.testing import capture_logs
 
 from fake_robot.server import FakeRobotServer, ServerTiming
 from kstpy.models import load_model
+from kstpy.protocol import COMMANDS
 
 Connect = Callable[[int], Awaitable[RawClient]]
 MODEL = load_model()
@@ -227,3 +230,39 @@ async def test_a_disconnect_during_velocity_mode_stops_the_arm(
     await asyncio.sleep(0.1)
     assert reply_numbers(await after.request("getJointsPositions")) == first
     assert first[0] > 0.0
+
+
+def fuzz_lines(seed: int, count: int) -> list[bytes]:
+    """Lines that start like every command but ``end`` and ``getPin3`` (the probe), with random
+    tokens after them."""
+    rng = random.Random(seed)
+    names = [c.wire for c in COMMANDS if c.wire not in ("end", "getPin3")]
+    tokens = ["0", "1", "-1", "0.5", "1e-05", "3.2E7", "NaN", "-Infinity", "1,5", "", " ", "x"]
+    tokens += ["1e400", "0x10", "+.5", "7", "-0.0", "\x00", "\xff", "__"]
+    lines = []
+    for _ in range(count):
+        body = "_".join(rng.choice(tokens) for _ in range(rng.randrange(0, 25)))
+        lines.append((rng.choice(names) + body).encode("latin-1"))
+    return lines
+
+
+_NUMBER = rb"(-?[0-9]+\.[0-9]+(E-?[0-9]+)?|NaN|-?Infinity)"
+REPLY = re.compile(rb"(done|nak|interrupted|1|(" + _NUMBER + rb"_)+)?")
+"""A reply line (without its LF): a word, the pin's 1, numbers each followed by _, or blank."""
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+async def test_fuzzed_commands_never_break_the_session_or_the_joint_range(
+    fake_robot: FakeRobotServer, raw_client: Connect, seed: int
+) -> None:
+    client = await raw_client(fake_robot.port)
+    with capture_logs() as logs:
+        for line in fuzz_lines(seed, 1500):
+            await client.send(line + b"\n")
+        await client.send("getPin3")
+        received = b""
+        while b"1\n\n" not in received:
+            received += await client.recv(timeout=10.0)
+    assert all(REPLY.fullmatch(line) for line in received.split(b"\n"))
+    assert [entry for entry in logs if entry["event"] == "request.failed"] == []
+    assert within_limits(fake_robot.arm.q.tolist())
