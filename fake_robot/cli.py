@@ -26,8 +26,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
-import importlib
-import importlib.util
 import logging
 import signal
 import sys
@@ -42,7 +40,9 @@ from numpy.typing import NDArray
 
 from fake_robot.arm import Arm, KinematicArm
 from fake_robot.clock import DEFAULT_PERIOD_S
+from fake_robot.dynamics import PinocchioArm
 from fake_robot.patient import Patient, patient_preset
+from fake_robot.physics_config import PhysicsConfig
 from fake_robot.server import FakeRobotServer
 from kstpy.models import RobotModel, load_model
 from kstpy.protocol import DEFAULT_PORT
@@ -56,10 +56,6 @@ CONFIG_SECTIONS = ("arm", "patient", "server")
 
 class ConfigError(ValueError):
     """The configuration file or the arguments cannot be used."""
-
-
-def _dynamic_arm_available() -> bool:
-    return importlib.util.find_spec("fake_robot.dynamics") is not None
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
@@ -85,7 +81,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--arm",
         choices=("kinematic", "dynamic"),
-        default="dynamic" if _dynamic_arm_available() else "kinematic",
+        default="dynamic",
+        help="dynamic: Pinocchio dynamics with the patient (default); kinematic: ideal arm",
     )
     parser.add_argument(
         "--faithful",
@@ -167,7 +164,7 @@ def build_arm(
     Parameters
     ----------
     kind : {"kinematic", "dynamic"}
-        :class:`fake_robot.arm.KinematicArm` or the Pinocchio arm of :mod:`fake_robot.dynamics`.
+        :class:`fake_robot.arm.KinematicArm` or :class:`fake_robot.dynamics.PinocchioArm`.
     model : RobotModel
         The robot.
     patient_name : str
@@ -180,7 +177,7 @@ def build_arm(
     Raises
     ------
     ConfigError
-        For an unknown preset, a bad parameter, or a dynamic arm that is not installed.
+        For an unknown preset or a bad parameter.
     """
     try:
         patient_config = dataclasses.replace(patient_preset(patient_name), **config["patient"])
@@ -194,14 +191,10 @@ def build_arm(
                 "patient.ignored", reason="the kinematic arm has no patient", patient=patient_name
             )
         return KinematicArm(model)
-    if not _dynamic_arm_available():
-        raise ConfigError("the dynamic arm (fake_robot.dynamics) is not available")
-    dynamics = importlib.import_module("fake_robot.dynamics")
-    physics_config = importlib.import_module("fake_robot.physics_config")
     try:
-        physics = physics_config.PhysicsConfig(**config["arm"])
+        physics = PhysicsConfig(**config["arm"])
         patient = Patient(patient_config, seed=seed, dt=physics.physics_dt)
-        arm: Arm = dynamics.PinocchioArm(model, config=physics, patient=patient)
+        arm: Arm = PinocchioArm(model, config=physics, patient=patient)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"arm: {exc}") from exc
     return arm

@@ -13,6 +13,7 @@ import pytest
 from conftest import SimulatorProcess, start_simulator_process
 
 from fake_robot.cli import ConfigError, build_arm, initial_posture, load_config, parse_args
+from fake_robot.dynamics import PinocchioArm
 from kstpy.models import load_model
 
 MODEL = load_model()
@@ -143,3 +144,29 @@ def test_a_config_sets_the_initial_posture(tmp_path: Path) -> None:
 
 def test_the_default_initial_posture_is_rehab() -> None:
     assert initial_posture(MODEL, {}).tolist() == MODEL.homes["rehab"].tolist()
+
+
+@pytest.mark.parametrize(
+    ("arm", "patient", "message"),
+    [
+        ({"bandwidth_hz": -1.0}, "none", "arm:"),
+        ({"no_such_field": 1}, "none", "arm:"),
+        ({}, "nobody", "patient:"),
+    ],
+)
+def test_a_bad_dynamic_arm_or_patient_is_a_config_error(
+    arm: dict[str, object], patient: str, message: str
+) -> None:
+    config = {"arm": arm, "patient": {}, "server": {}}
+    with pytest.raises(ConfigError, match=message):
+        build_arm("dynamic", MODEL, patient, 0, config)
+
+
+def test_the_dynamic_arm_gets_the_patient_and_the_physics_section() -> None:
+    config = {"arm": {"bandwidth_hz": 15.0}, "patient": {"stiffness": 300.0}, "server": {}}
+    arm = build_arm("dynamic", MODEL, "stroke-mild", 3, config)
+    assert isinstance(arm, PinocchioArm)
+    assert arm.config.bandwidth_hz == 15.0
+    assert arm.patient is not None
+    assert arm.patient.config.stiffness == 300.0
+    assert arm.patient.seed == 3
