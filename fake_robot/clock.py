@@ -7,9 +7,12 @@ advances both in steps of ``arm.physics_dt`` (1 ms). A clock decides when:
   clock, stepping it in batches of about two milliseconds, as the robot cabinet does. Servo
   samples only write registers; motions take their real time.
 * :class:`LockstepClock` (``--clock lockstep``): simulated time stands still until a client
-  drives it. Every servo sample advances the physics by one control period (1/30 s by default)
-  before its reply is computed, so the reply to sample ``u(t)`` is the state ``y(t+1)``;
-  point-to-point motions are computed as fast as the CPU allows. The server still keeps a
+  drives it. Every servo sample, when it arrives, first advances the physics by one control period
+  (1/30 s by default) under the previous target, the time since the previous sample; then the
+  server writes the new target and replies with the state at the sample's arrival, as the robot's
+  reader thread answers at once. So the exchange is the same as with a client streaming at
+  exactly that period in real time: ``u(t)`` first shows in the reply to sample ``t+1``.
+  Point-to-point motions are computed as fast as the CPU allows. The server still keeps a
   minimal wall-clock gap between a motion's acknowledgement and its completion line.
 """
 
@@ -104,7 +107,7 @@ class Clock(Protocol):
         ...
 
     def on_servo_sample(self) -> None:
-        """A servo sample has been written to the registers; called before its reply."""
+        """A servo sample has arrived; called before its target is written and its reply sent."""
         ...
 
     async def run_motion(self, motion: JointPath) -> None:
@@ -211,7 +214,8 @@ class LockstepClock:
         """Nothing to stop."""
 
     def on_servo_sample(self) -> None:
-        """Advance one period (whole physics steps; the fraction carries to the next sample)."""
+        """Advance one period under the current target (whole physics steps; the fraction
+        carries to the next sample)."""
         self._debt += self._steps_per_sample
         steps = int(self._debt + 1e-9)
         self._debt -= steps
