@@ -1,7 +1,7 @@
 """The robot experiment (controller.experiments.robot_tables) on a tiny run through the real stack.
 
 One module-wide run: seed 0, 3 iterations of the first 60 samples of both trajectories, the
-paper's UCHAILC and the improved one (2 replays), each on its own lockstep simulator subprocess
+paper's UCHAILC and the improved MFAILC (2 replays), each on its own lockstep simulator subprocess
 over TCP. The tests check that what it writes is what the recorded arrays say.
 """
 
@@ -20,7 +20,7 @@ from controller.experiments.robot_runs import MAX_DELAY, RunRecord
 from controller.laws import identify_delay
 from controller.metrics import iteration_metrics
 
-VARIANTS = ("uchailc", "uchailc_improved")
+VARIANTS = ("uchailc", "mfailc_matched_improved")
 ITERATIONS = 3
 SAMPLES = 60
 RATE_FLOOR = 0.05
@@ -113,6 +113,18 @@ def test_iterations_to_reach_are_recomputed_from_the_records(experiment: dict[st
             )
 
 
+def test_floor_is_the_replays_spread_about_their_mean(experiment: dict[str, Any]) -> None:
+    tables = experiment["json"]["tables"]
+    for trajectory in ("circle", "drinking"):
+        record = _record(experiment["work"], trajectory, robot_tables.REPLAY_VARIANT)
+        mean = record.replay_y.mean(axis=0)
+        errors = [np.abs(np.sqrt(2.0) * (y - mean)).max(axis=0) for y in record.replay_y]
+        expected = np.median(errors, axis=0)
+        floor = tables[trajectory][robot_tables.REPLAY_VARIANT]["floor_abs_rad"]
+        np.testing.assert_allclose(floor, expected, rtol=1e-12, atol=1e-15)
+        assert tables[trajectory]["uchailc"]["floor_abs_rad"] is None
+
+
 def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
     doc = experiment["json"]
     assert doc["format"] == "robot-tables/1"
@@ -189,7 +201,7 @@ def test_improved_shift_is_identified_from_the_first_iteration(
     experiment: dict[str, Any],
 ) -> None:
     for trajectory in ("circle", "drinking"):
-        record = _record(experiment["work"], trajectory, "uchailc_improved")
+        record = _record(experiment["work"], trajectory, "mfailc_matched_improved")
         estimate = identify_delay(record.u[0], record.y[0], MAX_DELAY)
         assert record.delay == estimate.delay
         assert record.shift == estimate.delay
@@ -201,7 +213,7 @@ def test_the_paper_input_starts_at_the_task_posture(experiment: dict[str, Any]) 
     record = _record(experiment["work"], "circle", "uchailc")
     posture = np.array([0.0, 0.64, 0.0, -1.04, 0.0, 1.46, 0.0])
     np.testing.assert_array_equal(record.u[0], np.repeat(posture[None], SAMPLES, axis=0))
-    improved = _record(experiment["work"], "circle", "uchailc_improved")
+    improved = _record(experiment["work"], "circle", "mfailc_matched_improved")
     np.testing.assert_array_equal(improved.u[0], improved.y_d)
 
 

@@ -32,7 +32,7 @@ FloatArray = NDArray[np.float64]
 DPI = 100
 SHOWN_ITERATIONS = (1, 2, 5, 10, 20, 40)
 """Iterations drawn in the joint and input figures (those that exist)."""
-COMPARED = ("mfailc", "uchailc", "uchailc_improved")
+COMPARED = ("mfailc_matched", "uchailc", "uchailc_improved_no_compensation")
 """Variants side by side in the joint, input and Cartesian figures (those that exist)."""
 COLOURS = {
     "uchailc": "tab:red",
@@ -40,6 +40,11 @@ COLOURS = {
     "mfailc_matched": "tab:cyan",
     "uchailc_improved": "tab:orange",
     "mfailc_matched_improved": "tab:green",
+    "uchailc_improved_no_compensation": "tab:purple",
+    "uchailc_no_compensation": "tab:pink",
+    "uchailc_first_order": "tab:brown",
+    "uchailc_improved_filtered": "tab:olive",
+    "uchailc_improved_small_d": "tab:gray",
 }
 
 

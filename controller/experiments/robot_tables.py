@@ -45,6 +45,7 @@ from controller.experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, Va
 from controller.metrics import iteration_metrics
 
 __all__ = [
+    "DEFAULT_VARIANTS",
     "DOCUMENT_FORMAT",
     "TABLE_ITERATIONS",
     "VARIANTS",
@@ -89,6 +90,8 @@ _UCHAILC_PAPER: dict[str, Any] = {
 _MFAILC_HOU: dict[str, Any] = {"eta": 1.0, "mu": 1.0, "rho": 0.6, "lam": 0.01, "phi1": 1.0}
 _MFAILC_MATCHED: dict[str, Any] = {"eta": 0.6, "mu": 0.02, "rho": 0.9, "lam": 0.01, "phi1": 1.0}
 
+_IMPROVED = "u_1 = y_d, identified shift"
+
 VARIANTS: dict[str, Variant] = {
     variant.name: variant
     for variant in (
@@ -122,7 +125,7 @@ VARIANTS: dict[str, Variant] = {
             dict(_UCHAILC_PAPER),
             "desired",
             True,
-            "UCHAILC, the paper's parameters, u_1 = y_d, identified shift",
+            f"UCHAILC, the paper's parameters, {_IMPROVED}",
         ),
         Variant(
             "mfailc_matched_improved",
@@ -130,12 +133,61 @@ VARIANTS: dict[str, Variant] = {
             dict(_MFAILC_MATCHED),
             "desired",
             True,
-            "MFAILC at UCHAILC's steps, u_1 = y_d, identified shift",
+            f"MFAILC at UCHAILC's steps, {_IMPROVED}",
+        ),
+        Variant(
+            "uchailc_improved_no_compensation",
+            "uchailc",
+            {**_UCHAILC_PAPER, "compensation": False},
+            "desired",
+            True,
+            f"UCHAILC without (12), (16), (18), (19), {_IMPROVED}",
+        ),
+        Variant(
+            "uchailc_no_compensation",
+            "uchailc",
+            {**_UCHAILC_PAPER, "compensation": False, "shift": 0},
+            "posture",
+            False,
+            "UCHAILC without (12), (16), (18), (19), the paper's u_1",
+        ),
+        Variant(
+            "uchailc_first_order",
+            "uchailc",
+            {**_UCHAILC_PAPER, "alpha": [1.0], "mu": [1.0], "shift": 0},
+            "posture",
+            False,
+            "UCHAILC without the high-order terms (alpha = mu = 1), the paper's u_1",
+        ),
+        Variant(
+            "uchailc_improved_filtered",
+            "uchailc",
+            {**_UCHAILC_PAPER, "filter_cutoff": 0.2},
+            "desired",
+            True,
+            f"UCHAILC, update filter at 0.2 Nyquist, {_IMPROVED}",
+        ),
+        Variant(
+            "uchailc_improved_small_d",
+            "uchailc",
+            {**_UCHAILC_PAPER, "d_bar": 0.002},
+            "desired",
+            True,
+            f"UCHAILC, reset (19) at 2 d_bar = 4 mrad, {_IMPROVED}",
         ),
     )
 }
-"""The law variants of the experiment, by name."""
-REPLAY_VARIANT = "uchailc_improved"
+"""Every law variant by name: the comparison (:data:`DEFAULT_VARIANTS`) and ablations."""
+DEFAULT_VARIANTS = (
+    "uchailc",
+    "mfailc",
+    "mfailc_matched",
+    "uchailc_improved",
+    "mfailc_matched_improved",
+    "uchailc_improved_no_compensation",
+)
+"""The variants a run without ``--variants`` compares."""
+REPLAY_VARIANT = "mfailc_matched_improved"
 """The variant whose final input is replayed to measure the fixed-input floor."""
 
 
@@ -530,12 +582,14 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         prog="python -m controller.experiments.robot_tables",
         description="The paper's Tables I and II and Figs. 3, 6-10 on the simulator.",
     )
-    parser.add_argument("--seeds", type=int, default=5, help="patient seeds 0..N-1 (default 5)")
+    parser.add_argument("--seeds", type=int, default=7, help="patient seeds 0..N-1 (default 7)")
     parser.add_argument("--iterations", type=int, default=40, help="iterations (default 40)")
     parser.add_argument(
         "--quick", action="store_true", help="a short run: 1 seed, 10 iterations, 2 replays"
     )
-    parser.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=list(VARIANTS))
+    parser.add_argument(
+        "--variants", nargs="+", choices=list(VARIANTS), default=list(DEFAULT_VARIANTS)
+    )
     parser.add_argument(
         "--trajectories", nargs="+", choices=TRAJECTORIES, default=list(TRAJECTORIES)
     )
