@@ -261,11 +261,15 @@ class Daemon:
         }
 
     def stop(self) -> dict[str, Any]:
-        """Ask the running iteration to end, held, within one period."""
+        """Ask the running iteration to end, held, within one period; abandon a homing."""
         if self.state in ("running", "homing"):
             self._stop.set()
             if self.state == "running":
                 self.state = "stopping"
+            elif self._task is not None:
+                # KST cannot interrupt a PTP motion; cancelling it fails the connection (kstpy
+                # sends ``end``), and a server that honours ``end`` holds the arm where it is.
+                self._task.cancel()
         return {"state": self.state}
 
     # --- background work -------------------------------------------------------
@@ -277,6 +281,13 @@ class Daemon:
             await asyncio.wait_for(
                 self.engine.go_to(robot, q_home), self.config.robot.motion_timeout
             )
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if not self._stop.is_set() or task is None:
+                raise
+            task.uncancel()  # cancelled by stop(): end disarmed, with the reason
+            await self._enter_fault("homing: stopped by request before reaching the home posture")
+            return
         except (KstError, OSError, TimeoutError, SafetyViolation, ValueError) as exc:
             await self._enter_fault(f"homing: {exc}")
             return
