@@ -286,7 +286,7 @@ class Daemon:
             if not self._stop.is_set() or task is None:
                 raise
             task.uncancel()  # cancelled by stop(): end disarmed, with the reason
-            await self._enter_fault("homing: stopped by request before reaching the home posture")
+            await self._enter_fault("homing: stopped by request; the motion was abandoned")
             return
         except (KstError, OSError, TimeoutError, SafetyViolation, ValueError) as exc:
             await self._enter_fault(f"homing: {exc}")
