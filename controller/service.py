@@ -636,7 +636,8 @@ async def run_daemon(config: Config) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``kst-controller``: exit 0 after a clean stop, 2 for a bad configuration."""
+    """``kst-controller``: exit 0 after a clean stop, 1 if the store cannot be opened, 2 for a
+    bad configuration."""
     args = parse_args(argv)
     try:
         config = load_config(args.config, overrides_from_args(args))
@@ -646,8 +647,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     configure_logging(config.logging.level, json=config.logging.json_lines)
     report_theorems(config)
-    with asyncio.Runner(loop_factory=_loop_factory()) as runner:
-        runner.run(run_daemon(config))
+    try:
+        with asyncio.Runner(loop_factory=_loop_factory()) as runner:
+            runner.run(run_daemon(config))
+    except StoreError as exc:  # the state directory cannot be created or cleaned up
+        print(f"kst-controller: store: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
