@@ -19,12 +19,14 @@ import errno
 import os
 import shutil
 import subprocess
+import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import pytest
+from daemon_harness import write_config
 from fault_rig import Rig, daemon_rig
 
 from controller.store import RunStore
@@ -245,3 +247,25 @@ async def test_an_unreadable_latest_manifest_is_reported_and_a_new_run_still_wor
         assert (done["state"], done["iteration"]) == ("idle", 1)
         assert rig.read_back(fresh["run_id"]) == [1]
     assert manifest.read_text() == damaged, "the damaged run is left as found, for inspection"
+
+
+def test_a_store_that_cannot_be_opened_at_start_up_is_a_one_line_error(tmp_path: Path) -> None:
+    with tmpfs(tmp_path / "state", "1m") as state:
+        (state / "runs" / ".creating-20261213T103000Z-uchailc-circle-0123abcd").mkdir(parents=True)
+        remount(state, "ro")  # a crash mid-create, then the disk went read-only
+        try:
+            config = write_config(tmp_path, 9)
+            done = subprocess.run(
+                [sys.executable, "-m", "controller.service", "--config", str(config)],
+                capture_output=True,
+                text=True,
+                timeout=60,
+                check=False,
+            )
+        finally:
+            remount(state, "rw")
+    assert done.returncode == 1
+    assert "Traceback" not in done.stderr
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("kst-controller: store: ")
+    assert os.strerror(errno.EROFS) in last
