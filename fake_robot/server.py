@@ -39,7 +39,6 @@ arm refuses).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import socket
 from collections.abc import Callable
@@ -89,6 +88,8 @@ __all__ = ["FakeRobotServer", "Mode", "ServerTiming"]
 
 READ_CHUNK = 65536
 """Bytes asked of the socket per read."""
+CLOSE_TIMEOUT_S = 1.0
+"""Longest wait for a closing connection's unsent replies; a client that does not read is cut."""
 JOINT_TOLERANCE_RAD = math.radians(0.1)
 """Conditional joint PTP: farther than this from the target counts as interrupted."""
 CARTESIAN_TOLERANCE_MM = 0.2
@@ -304,7 +305,7 @@ class FakeRobotServer:
         if self._server is not None:
             self._server.close()
         for writer in list(self._connections):
-            writer.close()
+            writer.transport.abort()  # a client that does not read must not hold close() up
         if self._handlers:
             await asyncio.gather(*self._handlers, return_exceptions=True)
         if self._server is not None:
@@ -327,7 +328,7 @@ class FakeRobotServer:
         if self._server is not None:
             self._server.close()
         for writer in list(self._connections):
-            writer.close()
+            writer.transport.abort()
         if reason != "closed":
             _log.info("server.terminated", reason=reason)
 
@@ -356,9 +357,7 @@ class FakeRobotServer:
                 await self._queued_connection(reader, writer, peer)
         finally:
             self._connections.discard(writer)
-            writer.close()
-            with contextlib.suppress(ConnectionError):
-                await writer.wait_closed()
+            await _close(writer)
             self._handlers.discard(task)
 
     async def _faithful_connection(
@@ -495,7 +494,9 @@ class _Session:
 
     def handle_line(self, raw: bytes) -> None:
         """Answer one request line (without its terminator)."""
-        text = raw.decode("latin-1")
+        # Non-ASCII bytes become U+FFFD (as a UTF-8 Scanner reads them), never a Unicode space or
+        # digit that the number parser would accept where Java's parseDouble refuses it.
+        text = raw.decode("ascii", errors="replace")
         command = dispatch(text)
         if command is None:
             return
@@ -965,6 +966,17 @@ class _Session:
         planned = (forward_kinematics(self.model, motion.target) @ tool)[:3, 3]
         off_mm = 1000.0 * float(np.linalg.norm(reached - planned))
         return _INTERRUPTED if motion.interrupted or off_mm > CARTESIAN_TOLERANCE_MM else _DONE
+
+
+async def _close(writer: asyncio.StreamWriter) -> None:
+    """Close a connection; abort it if unsent replies do not drain within CLOSE_TIMEOUT_S."""
+    writer.close()
+    try:
+        await asyncio.wait_for(writer.wait_closed(), CLOSE_TIMEOUT_S)
+    except TimeoutError:
+        writer.transport.abort()
+    except ConnectionError:
+        pass
 
 
 def _finite_problem(values: NDArray[np.float64]) -> str | None:

@@ -11,9 +11,6 @@
   teardown. :func:`start_simulator_process` starts one with other arguments.
 """
 
-# Raw-client reads take a timeout per call, like the KST clients they imitate.
-# ruff: noqa: ASYNC109
-
 from __future__ import annotations
 
 import asyncio
@@ -87,13 +84,19 @@ class RawClient:
         return await self.request("getPin3", timeout) == b"1\n\n"
 
     async def at_eof(self, timeout: float = 2.0) -> bool:
-        """Whether the server closes the connection within ``timeout`` seconds."""
+        """Whether the server closes the connection within ``timeout`` seconds.
+
+        Replies that arrive first (e.g. a ``nak`` just before the close) are read and dropped.
+        """
         try:
-            return await asyncio.wait_for(self.reader.read(RECV_BYTES), timeout) == b""
+            async with asyncio.timeout(timeout):
+                while await self.reader.read(65536):
+                    pass
         except TimeoutError:
             return False
         except ConnectionError:
-            return True
+            pass
+        return True
 
     async def close(self) -> None:
         """Close the socket (without ``end``)."""

@@ -7,6 +7,7 @@ where the command has a reply, silence where it has none, registers unchanged.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 import re
 from collections.abc import Awaitable, Callable
@@ -266,3 +267,29 @@ async def test_fuzzed_commands_never_break_the_session_or_the_joint_range(
     assert all(REPLY.fullmatch(line) for line in received.split(b"\n"))
     assert [entry for entry in logs if entry["event"] == "request.failed"] == []
     assert within_limits(fake_robot.arm.q.tolist())
+
+
+async def test_close_returns_while_a_client_floods_without_reading(
+    start_fake_robot: StartFakeRobot, raw_client: Connect
+) -> None:
+    server = await start_fake_robot()
+    client = await raw_client(server.port)
+    with contextlib.suppress(TimeoutError):
+        while True:  # until the server stops reading: its replies fill the socket buffers
+            client.writer.write(b"getJointsPositions\n" * 20_000)
+            await asyncio.wait_for(client.writer.drain(), 0.5)
+    await asyncio.wait_for(server.close(), 3.0)
+    assert await client.at_eof()
+
+
+async def test_a_client_that_leaves_without_reading_its_replies_frees_the_slot(
+    fake_robot: FakeRobotServer, raw_client: Connect
+) -> None:
+    flooder = await raw_client(fake_robot.port)
+    with contextlib.suppress(TimeoutError):
+        while True:
+            flooder.writer.write(b"getJointsPositions\n" * 20_000)
+            await asyncio.wait_for(flooder.writer.drain(), 0.5)
+    flooder.writer.transport.abort()
+    client = await raw_client(fake_robot.port)
+    assert await client.probe(timeout=5.0)
