@@ -7,7 +7,8 @@
 2. A 60 s joint servo session on the lockstep clock through kstpy over loopback TCP: the
    simulator runs as a subprocess (``python -m fake_robot --clock lockstep``, uvloop), the client
    starts ``direct_servo_joints()`` and sends 1800 ``jpJP_`` samples of a sine on every joint
-   (1/30 s each, 60 000 physics steps). Prints the wall time and the speed-up over real time.
+   (1/30 s each, 60 000 physics steps), once on the default event loop and once on uvloop.
+   Prints the wall time and the speed-up over real time.
 
 Run: ``.venv/bin/python bench/bench_fake_robot.py [--seconds 60] [--arms kinematic,dynamic]``.
 """
@@ -24,6 +25,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import numpy as np
+import uvloop
 from numpy.typing import NDArray
 
 import kstpy
@@ -119,12 +121,13 @@ def main() -> None:
     samples = round(args.seconds / PERIOD)
     print(f"--- {args.seconds:.0f} s lockstep servo session, {samples} jpJP_ samples via kstpy/TCP")
     for arm in arms:
-        with simulator(arm) as port:
-            wall = asyncio.run(servo_session(port, samples))
-        print(
-            f"{arm:10s} wall {wall:6.2f} s  {wall / samples * 1e6:7.0f} us/sample  "
-            f"{args.seconds / wall:6.1f}x real time"
-        )
+        for loop_name, run in (("asyncio", asyncio.run), ("uvloop", uvloop.run)):
+            with simulator(arm) as port:
+                wall = run(servo_session(port, samples))
+            print(
+                f"{arm:10s} client {loop_name:8s} wall {wall:6.2f} s  "
+                f"{wall / samples * 1e6:7.0f} us/sample  {args.seconds / wall:6.1f}x real time"
+            )
 
 
 if __name__ == "__main__":
