@@ -30,6 +30,7 @@ from typing import Any
 import yaml
 
 from controller import cli
+from controller.simulator import SimulatorProcess, SimulatorStartError, start_simulator
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 SIM_CONFIG = PROJECT_ROOT / "configs" / "sim.yaml"
@@ -52,33 +53,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--config", type=Path, default=SIM_CONFIG, help="daemon config to start from"
     )
     return parser.parse_args(argv)
-
-
-def start_simulator(args: argparse.Namespace, log_file: Any) -> tuple[subprocess.Popen[str], int]:
-    """Start ``kst-fake-robot`` on a free loopback port; return the process and its port."""
-    command = [
-        sys.executable,
-        "-m",
-        "fake_robot",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        "0",
-        "--clock",
-        "lockstep",
-        "--patient",
-        args.patient,
-        "--seed",
-        str(args.seed),
-    ]
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log_file, text=True)
-    assert process.stdout is not None
-    line = process.stdout.readline()
-    if "listening on" not in line:
-        process.kill()
-        raise DemoError(f"the simulator did not start (see {log_file.name})")
-    port = int(line.rsplit(":", 1)[1])
-    return process, port
 
 
 def write_daemon_config(args: argparse.Namespace, port: int, out: Path) -> Path:
@@ -220,19 +194,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         (out / stale).unlink(missing_ok=True)
     socket_path = (out / "control.sock").resolve()
     os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
-    with open(out / "simulator.log", "w") as sim_log, open(out / "controller.log", "w") as ctl_log:
-        simulator, port = start_simulator(args, sim_log)
-        daemon = None
+    simulator: SimulatorProcess | None = None
+    daemon = None
+    with open(out / "controller.log", "w") as ctl_log:
         try:
-            daemon = start_daemon(write_daemon_config(args, port, out), socket_path, ctl_log)
+            simulator = start_simulator(
+                "--host", "127.0.0.1", "--clock", "lockstep", "--arm", "dynamic",
+                "--patient", args.patient, "--seed", str(args.seed),
+                log_path=out / "simulator.log",
+            )  # fmt: skip
+            config_path = write_daemon_config(args, simulator.port, out)
+            daemon = start_daemon(config_path, socket_path, ctl_log)
             final = run_session(args, socket_path)
-        except (DemoError, cli.DaemonRefusedError, cli.DaemonUnreachableError) as exc:
+        except (
+            DemoError,
+            SimulatorStartError,
+            cli.DaemonRefusedError,
+            cli.DaemonUnreachableError,
+        ) as exc:
             print(f"kst-demo: {exc}", file=sys.stderr)
             return 1
         finally:
             if daemon is not None:
                 stop_process(daemon)
-            stop_process(simulator)
+            if simulator is not None:
+                simulator.stop()
     if final["state"] != "idle":
         print(
             f"kst-demo: the session ended in {final['state']}: {final.get('fault')}",
