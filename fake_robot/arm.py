@@ -23,10 +23,17 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from fake_robot.motion import JointPath, SetpointLaw
 from fake_robot.patient import Patient
 from kstpy.models import RobotModel, load_model, pinocchio_model
 
-__all__ = ["Arm", "KinematicArm", "UnsafeCommandError", "check_joint_positions"]
+__all__ = [
+    "Arm",
+    "FixedSetpoint",
+    "KinematicArm",
+    "UnsafeCommandError",
+    "check_joint_positions",
+]
 
 PHYSICS_DT = 1e-3
 """Default physics step [s]: the Sunrise servo cycle."""
@@ -60,6 +67,24 @@ class Arm(Protocol):
         """
         ...
 
+    def run(
+        self, law: SetpointLaw, steps: int, motion: JointPath | None = None
+    ) -> tuple[int, ValueError | None]:
+        """Advance up to ``steps`` physics steps, each toward ``law.setpoint(q)``.
+
+        The law gets the arm's own position buffer (not a copy). Stops before a step once
+        ``motion`` has finished, and at the first set-point the arm refuses (the arm unchanged
+        by that step).
+
+        Returns
+        -------
+        steps_taken : int
+            Physics steps taken.
+        error : ValueError or None
+            What refused the set-point that stopped the run, if one did.
+        """
+        ...
+
     def measured_torques(self) -> NDArray[np.float64]:
         """Joint torques as the joint torque sensors read them, shape (7,), N m."""
         ...
@@ -83,6 +108,23 @@ class Arm(Protocol):
     def start_session(self) -> None:
         """A new training repetition begins (servo start): the patient draws its variation."""
         ...
+
+
+class FixedSetpoint:
+    """The set-point law of :meth:`Arm.step`: the same given set-point every step (not copied).
+
+    Parameters
+    ----------
+    q_dest : array_like, shape (7,), rad
+        The set-point, checked by the arm, not here.
+    """
+
+    def __init__(self, q_dest: NDArray[np.float64]) -> None:
+        self.q_dest = q_dest
+
+    def setpoint(self, q_measured: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The given set-point."""
+        return self.q_dest
 
 
 def check_joint_positions(
@@ -197,23 +239,49 @@ class KinematicArm:
 
     def step(self, q_dest: NDArray[np.float64]) -> None:
         """Move toward ``q_dest`` (7,), rad, by at most ``velocity_max * physics_dt``."""
+        error = self.run(FixedSetpoint(q_dest), 1)[1]
+        if error is not None:
+            raise error
+
+    def run(
+        self, law: SetpointLaw, steps: int, motion: JointPath | None = None
+    ) -> tuple[int, ValueError | None]:
+        """Advance up to ``steps`` steps toward ``law.setpoint(q)``; see :meth:`Arm.run`.
+
+        The velocity is that of the last step, so it is computed once, at the end.
+        """
         low, high = self._limits
-        # Fast path of check_joint_positions; any doubt goes to the full check and its message.
-        if not (
-            isinstance(q_dest, np.ndarray)
-            and q_dest.dtype == np.float64
-            and q_dest.shape == self._q.shape
-            and all(map(le, low, values := q_dest.tolist()))
-            and all(map(le, values, high))
-        ):
-            q_dest = check_joint_positions(q_dest, self.model)
-        increment = self._increment
-        np.subtract(q_dest, self._q, out=increment)
-        np.minimum(increment, self._max_step, out=increment)
-        np.maximum(increment, self._min_step, out=increment)
-        np.add(self._q, increment, out=self._q)
-        np.divide(increment, self.physics_dt, out=self._dq)
-        self._session_step += 1
+        shape = self._q.shape
+        q, increment = self._q, self._increment
+        max_step, min_step = self._max_step, self._min_step
+        setpoint = law.setpoint
+        taken = 0
+        try:
+            for taken in range(steps):
+                if motion is not None and motion.finished:
+                    return taken, None
+                q_dest = setpoint(q)
+                # Fast path of check_joint_positions; any doubt goes to the full check.
+                if not (
+                    isinstance(q_dest, np.ndarray)
+                    and q_dest.dtype == np.float64
+                    and q_dest.shape == shape
+                    and all(map(le, low, values := q_dest.tolist()))
+                    and all(map(le, values, high))
+                ):
+                    q_dest = check_joint_positions(q_dest, self.model)
+                np.subtract(q_dest, q, out=increment)
+                np.minimum(increment, max_step, out=increment)
+                np.maximum(increment, min_step, out=increment)
+                np.add(q, increment, out=q)
+            taken = steps
+        except ValueError as error:
+            return taken, error
+        finally:
+            if taken > 0:
+                np.divide(increment, self.physics_dt, out=self._dq)
+                self._session_step += taken
+        return taken, None
 
     def measured_torques(self) -> NDArray[np.float64]:
         """Quasi-static joint torques ``g(q) - J^T F``, shape (7,), N m."""

@@ -75,21 +75,21 @@ class Physics:
         self.law = HoldPosition(self.arm.q if q is None else q)
 
     def advance(self, steps: int, motion: JointPath | None = None) -> None:
-        """Run ``steps`` physics steps of the active law, or fewer once ``motion`` has finished."""
-        arm = self.arm
-        law = self.law
-        for done in range(steps):
-            if motion is not None and motion.finished:
-                self.steps += done
+        """Run ``steps`` physics steps of the active law, or fewer once ``motion`` has finished.
+
+        The arm runs the steps in batches (:meth:`fake_robot.arm.Arm.run`). A refused set-point
+        costs its step (the cycle passes with the arm unchanged); the rest run under the hold.
+        """
+        while True:
+            taken, error = self.arm.run(self.law, steps, motion)
+            if error is None:
+                self.steps += taken
                 return
-            try:
-                arm.step(law.setpoint(arm.q))
-            except ValueError as exc:
-                self.hold()
-                if self.on_fault is not None:
-                    self.on_fault(exc)
-                law = self.law
-        self.steps += steps
+            self.steps += taken + 1
+            steps -= taken + 1
+            self.hold()
+            if self.on_fault is not None:
+                self.on_fault(error)
 
 
 class Clock(Protocol):

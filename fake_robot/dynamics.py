@@ -38,7 +38,8 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from fake_robot.arm import UnsafeCommandError, check_joint_positions
+from fake_robot.arm import FixedSetpoint, UnsafeCommandError, check_joint_positions
+from fake_robot.motion import JointPath, SetpointLaw
 from fake_robot.patient import Patient
 from fake_robot.physics_config import PhysicsConfig
 from kstpy.models import RobotModel, load_model, pinocchio_model
@@ -235,6 +236,17 @@ class PinocchioArm:
             If ``q_dest`` is not finite, has the wrong shape or leaves the joint range; the arm
             is unchanged.
         """
+        error = self.run(FixedSetpoint(q_dest), 1)[1]
+        if error is not None:
+            raise error
+
+    def run(
+        self, law: SetpointLaw, steps: int, motion: JointPath | None = None
+    ) -> tuple[int, ValueError | None]:
+        """Advance up to ``steps`` steps toward ``law.setpoint(q)``; see :meth:`Arm.run`.
+
+        One loop for the whole batch, its buffers bound to locals once.
+        """
         (
             dest_min,
             dest_max,
@@ -262,33 +274,49 @@ class PinocchioArm:
             integrator_input,
             state_min,
             state_max,
-        ) = self._hot  # positional unpacking: locals are faster than attributes
-        # Fast path of check_joint_positions; any doubt goes to the full check and its message.
-        if not (
-            isinstance(q_dest, np.ndarray)
-            and q_dest.dtype == np.float64
-            and q_dest.shape == shape
-            and all(map(le, dest_min, values := q_dest.tolist()))
-            and all(map(le, values, dest_max))
-        ):
-            q_dest = check_joint_positions(q_dest, self.model)
-        if self._session_step % slow_period == 0:
-            self._refresh_slow_torques()
-        self._session_step += 1
-        # ndarray.dot and slice assignment: a third of np.dot's and np.copyto's call overhead.
-        q_dest_block[:] = q_dest
-        servo_matrix.dot(servo_input, out=tau_motor)
-        np.minimum(tau_motor, tau_max, out=tau_motor)
-        np.maximum(tau_motor, tau_min, out=tau_motor)
-        np.multiply(dq, inverse_coulomb_velocity, out=coulomb_shape)
-        np.tanh(coulomb_shape, out=coulomb_shape)
-        net_matrix.dot(net_input, out=tau_net)
-        ddq[:] = pin.aba(model, data, q, dq, tau_net, pin.Convention.WORLD)
-        integrator.dot(integrator_input, out=increment)
-        np.add(state, increment, out=state)
-        values = state.tolist()
-        if not (all(map(le, state_min, values)) and all(map(le, values, state_max))):
-            self._enforce_limits()
+        ) = self._hot
+        setpoint = law.setpoint
+        refresh = self._refresh_slow_torques
+        aba, world = pin.aba, pin.Convention.WORLD
+        session_step = self._session_step
+        taken = 0
+        try:
+            for taken in range(steps):
+                if motion is not None and motion.finished:
+                    return taken, None
+                q_dest = setpoint(q)
+                # Fast path of check_joint_positions; any doubt goes to the full check.
+                if not (
+                    isinstance(q_dest, np.ndarray)
+                    and q_dest.dtype == np.float64
+                    and q_dest.shape == shape
+                    and all(map(le, dest_min, values := q_dest.tolist()))
+                    and all(map(le, values, dest_max))
+                ):
+                    q_dest = check_joint_positions(q_dest, self.model)
+                if session_step % slow_period == 0:
+                    refresh(session_step)
+                session_step += 1
+                # ndarray.dot and slice assignment: a third of np.dot's and np.copyto's cost.
+                q_dest_block[:] = q_dest
+                servo_matrix.dot(servo_input, out=tau_motor)
+                np.minimum(tau_motor, tau_max, out=tau_motor)
+                np.maximum(tau_motor, tau_min, out=tau_motor)
+                np.multiply(dq, inverse_coulomb_velocity, out=coulomb_shape)
+                np.tanh(coulomb_shape, out=coulomb_shape)
+                net_matrix.dot(net_input, out=tau_net)
+                ddq[:] = aba(model, data, q, dq, tau_net, world)
+                integrator.dot(integrator_input, out=increment)
+                np.add(state, increment, out=state)
+                values = state.tolist()
+                if not (all(map(le, state_min, values)) and all(map(le, values, state_max))):
+                    self._enforce_limits()
+            taken = steps
+        except ValueError as error:
+            return taken, error
+        finally:
+            self._session_step = session_step
+        return taken, None
 
     def motor_torques(self) -> NDArray[np.float64]:
         """Motor torque of the last step, after saturation, shape (7,), N m (joint side)."""
@@ -357,14 +385,14 @@ class PinocchioArm:
         self._session_step = 0
         if self.patient is not None:
             self.patient.start_session(self._flange_position())
-            self._refresh_slow_torques()
+            self._refresh_slow_torques(0)
 
     def _place_patient(self) -> None:
         """Anchor the patient at the flange and read the torques of holding still there."""
         self._session_step = 0
         if self.patient is not None:
             self.patient.place(self._flange_position())
-        self._refresh_slow_torques()
+        self._refresh_slow_torques(0)
         # Until the first step the sensors read the holding torques: the motors carry gravity
         # (with the arm load) less the patient's torques, and nothing accelerates.
         gravity = pin.computeGeneralizedGravity(self._model, self._getter_data, self._q)
@@ -375,8 +403,9 @@ class PinocchioArm:
     def _flange_position(self) -> NDArray[np.float64]:
         return self.flange_pose()[:3, 3]
 
-    def _refresh_slow_torques(self) -> None:
-        """Sample the servo's gravity feed-forward and the patient's force, then hold them."""
+    def _refresh_slow_torques(self, session_step: int) -> None:
+        """Sample the servo's gravity feed-forward and the patient's force at ``session_step``
+        (physics steps since the session start), then hold them."""
         if self.config.servo_enabled:
             np.copyto(
                 self._feedforward,
@@ -390,7 +419,7 @@ class PinocchioArm:
         linear = jacobian[:3]
         linear.dot(self._dq, out=self._flange_velocity)
         self.patient.force(
-            self._session_step,
+            session_step,
             self._flange_translation,
             self._flange_velocity,
             self._patient_force,
