@@ -189,7 +189,7 @@ class Daemon:
             "guard": self.last_guard,
             "timing": self.last_timing,
             "robot": f"{self.config.robot.host}:{self.config.robot.port}",
-            "connected": self._robot is not None,
+            "connected": self._robot is not None and self._robot.connection.is_open,
             "pace": self.config.control.pace,
             "store_problem": self.store_problem,
         }
@@ -387,6 +387,8 @@ class Daemon:
     # --- helpers ---------------------------------------------------------------
 
     async def _connect(self) -> Any:
+        if self._robot is not None and not self._robot.connection.is_open:
+            await self._disconnect()  # lost while idle (robot restarted, cable): connect anew
         if self._robot is None:
             self._robot = await kstpy.connect(
                 self.config.robot.host,
