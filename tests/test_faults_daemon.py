@@ -196,6 +196,28 @@ async def test_a_robot_process_stopped_mid_iteration_faults_and_recovers_after_h
         assert rig.read_back(accepted["run_id"]) == [1, 2]
 
 
+async def test_a_robot_restarted_while_the_daemon_is_idle_is_reconnected_on_the_next_run(
+    tmp_path: Path, simulator_process: SimulatorProcess
+) -> None:
+    async with daemon_rig(tmp_path, upstream=simulator_process.port) as rig:
+        accepted = await start_run(rig, iterations=1)
+        assert (await rig.settled())["connected"] is True
+        simulator_process.process.kill()
+        simulator_process.process.wait()
+        revived = start_simulator_process(
+            *("--clock", "lockstep", "--arm", "kinematic", "--port", str(simulator_process.port)),
+            stderr_path=tmp_path / "simulator-2.log",
+        )
+        try:
+            await rig.wait_for(lambda s: s["connected"] is False, timeout=10.0)
+            resumed = rig.request({"cmd": "run", "iterations": 1})
+            assert (resumed["run_id"], resumed["from_iteration"]) == (accepted["run_id"], 2)
+            done = await rig.settled()
+            assert (done["state"], done["fault"], done["iteration"]) == ("idle", None, 2)
+        finally:
+            revived.stop()
+
+
 # --- stop and concurrent requests --------------------------------------------------------------
 
 
