@@ -25,7 +25,9 @@ integrator clamps its position to the range. Non-finite or out-of-range targets 
 lead to set-points the arm refuses, which the server turns into the Sunrise behaviour of a dying
 servo.
 
-Per-step work is vectorised numpy on (7,) arrays allocated once per law.
+Per-step work is vectorised numpy on (7,) arrays allocated once per law, except the servo law
+(:class:`ServoTracker`, the one a training session runs), which works on Python floats: for seven
+joints numpy's per-call overhead costs more than the arithmetic.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from math import copysign, expm1
 from typing import Protocol
 
 import numpy as np
@@ -188,38 +191,35 @@ class ServoTracker:
     ) -> None:
         self.target = target
         self._shaped = shaped
-        gain = min(1.0, dt / horizon_s)
+        self._gain = min(1.0, dt / horizon_s)
+        self._neg_gain_a = -self._gain * SHAPING_A
         self._sp = np.array(q_start, dtype=np.float64)
-        # Constants as (7,) arrays: numpy is faster with an array operand than a Python float.
-        self._gain = np.full(7, gain)
-        self._neg_inv_b2 = np.full(7, _NEG_INV_B2)
-        self._neg_gain_a = np.full(7, -gain * SHAPING_A)
-        self._step_max = model.velocity_max * (speed_fraction * dt)
-        self._step_min = -self._step_max
-        self._e = np.empty(7)
-        self._u = np.empty(7)
+        self._step_max = (model.velocity_max * (speed_fraction * dt)).tolist()
 
     def setpoint(self, q_measured: NDArray[np.float64]) -> NDArray[np.float64]:
         """Next set-point, shape (7,), rad."""
-        e, u, sp = self._e, self._u, self._sp
+        # Python floats: for 7 joints a numpy call costs more than the arithmetic it does.
+        gain, neg_gain_a, sp = self._gain, self._neg_gain_a, self._sp
+        values = []
         if self._shaped:
             # u = gain (dest - sp) = gain s(e) + gain (q_m - sp), dest = q_m + s(e) (reference
             # 4.4), with gain s(e) = -sign(e) gain a expm1(-(e/b)^2).
-            np.subtract(self.target, q_measured, out=e)
-            np.multiply(e, e, out=u)
-            np.multiply(u, self._neg_inv_b2, out=u)
-            np.expm1(u, out=u)
-            np.multiply(u, self._neg_gain_a, out=u)
-            np.copysign(u, e, out=u)
-            np.subtract(q_measured, sp, out=e)
-            np.multiply(e, self._gain, out=e)
-            np.add(u, e, out=u)
+            for target, q, point, bound in zip(
+                self.target.tolist(), q_measured.tolist(), sp.tolist(), self._step_max, strict=True
+            ):
+                e = target - q
+                u = copysign(expm1(e * e * _NEG_INV_B2) * neg_gain_a, e) + (q - point) * gain
+                u = bound if u > bound else u
+                values.append(point + (-bound if u < -bound else u))
         else:
-            np.subtract(self.target, sp, out=u)
-            np.multiply(u, self._gain, out=u)
-        np.minimum(u, self._step_max, out=u)
-        np.maximum(u, self._step_min, out=u)
-        return np.add(sp, u, out=sp)
+            for target, point, bound in zip(
+                self.target.tolist(), sp.tolist(), self._step_max, strict=True
+            ):
+                u = (target - point) * gain
+                u = bound if u > bound else u
+                values.append(point + (-bound if u < -bound else u))
+        sp[:] = values
+        return sp
 
 
 class VelocityIntegrator:
