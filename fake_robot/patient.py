@@ -293,7 +293,6 @@ class Patient:
         self._series_start = 0
         self._catch_start = -1
         self._catch_armed = True
-        self._scratch = np.zeros(3)
         self._draw_variation(walk=False)
         self.place(np.zeros(3))
 
@@ -357,12 +356,15 @@ class Patient:
         if not 0 <= row < len(self._series):
             self._advance(step)
             row = step - self._series_start
-        scratch = self._scratch
-        # K (rest - p) - B v with B = c K, the K rest term precomputed in the series.
-        np.multiply(velocity, self.config.damping_per_stiffness, out=scratch)
-        np.add(scratch, position, out=scratch)
-        np.multiply(scratch, self.stiffness, out=scratch)
-        np.subtract(self._series[row], scratch, out=out)
+        # K (rest - p) - B v with B = c K, the K rest term precomputed in the series; Python
+        # floats, as for three axes a numpy call costs more than its arithmetic.
+        damping, stiffness = float(self.config.damping_per_stiffness), float(self.stiffness)
+        out[:] = [
+            series - (v * damping + p) * stiffness
+            for series, v, p in zip(
+                self._series[row].tolist(), velocity.tolist(), position.tolist(), strict=True
+            )
+        ]
         if self._spastic:
             self._add_spastic_force(step, position, velocity, out)
         return out
