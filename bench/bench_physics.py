@@ -2,7 +2,8 @@
 
 For the kinematic arm and for the Pinocchio arm with each patient preset (and, for comparison,
 the Pinocchio arm with the slow torques refreshed every step), runs the physics steps of a 60 s
-session (60 000 steps of 1 ms) on a moving set-point, in process, no server, and prints:
+session (60 000 steps of 1 ms) on a moving set-point, in process, no server, in batches
+(``Arm.run``, as ``Physics.advance`` runs them), and prints:
 
 * ``min us``: the fastest of 30 batches of 2 000 steps, per step (the cost on an idle core);
 * ``median us``: the median batch, per step;
@@ -61,12 +62,22 @@ def make_arms() -> dict[str, Callable[[], Arm]]:
     return arms
 
 
+class Replay:
+    """A set-point law that plays back a recorded path, one row per physics step."""
+
+    def __init__(self, path: NDArray[np.float64]) -> None:
+        self._rows = iter(path)
+
+    def setpoint(self, q_measured: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The next row of the path, shape (7,), rad."""
+        row: NDArray[np.float64] = next(self._rows)
+        return row
+
+
 def run(arm: Arm, path: NDArray[np.float64]) -> float:
-    """Wall time of stepping ``arm`` through ``path`` [s]."""
-    step = arm.step
+    """Wall time of running ``arm`` through ``path`` in one batch (as the server does) [s]."""
     start = time.perf_counter()
-    for set_point in path:
-        step(set_point)
+    arm.run(Replay(path), len(path))
     return time.perf_counter() - start
 
 
