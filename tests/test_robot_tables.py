@@ -108,6 +108,15 @@ def test_iterations_to_reach_are_recomputed_from_the_records(experiment: dict[st
             expected = below.index(True) + 1 if True in below else None
             entry = tables[trajectory][variant]
             assert entry["iterations_to_abs"]["per_seed"] == [expected]
+            from_1 = [
+                iteration_metrics(y[1:], record.y_d[1:], rate_floor=RATE_FLOOR) for y in record.y
+            ]
+            below_1 = [bool(np.all(m.max_error_rate <= 0.01)) for m in from_1]
+            expected_1 = below_1.index(True) + 1 if True in below_1 else None
+            assert entry["iterations_to_rate_from_t1"]["per_seed"] == [expected_1]
+            assert entry["median_rate_from_t1_per_iteration"][-1] == (
+                from_1[-1].max_error_rate.tolist()
+            )
             assert entry["max_error_rate_median"][str(ITERATIONS)] == (
                 metrics[-1].max_error_rate.tolist()
             )
@@ -186,6 +195,8 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
         "median_abs_error_rad_per_iteration",
         "iterations_to_rate",
         "iterations_to_abs",
+        "median_rate_from_t1_per_iteration",
+        "iterations_to_rate_from_t1",
         "shifts",
         "delays",
         "saturated_samples",

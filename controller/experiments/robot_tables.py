@@ -4,7 +4,7 @@ Usage::
 
     python -m controller.experiments.robot_tables [--seeds N] [--iterations K] [--quick]
         [--variants NAME ...] [--trajectories NAME ...] [--workers W] [--replay R]
-        [--samples T] [--out DIR] [--work-dir DIR] [--render-only] [--no-figures]
+        [--samples T] [--out DIR] [--work-dir DIR] [--reuse] [--render-only] [--no-figures]
 
 Every run goes through the real stack (:mod:`controller.experiments.robot_runs`): a lockstep
 simulator subprocess with the dynamic arm and the ``stroke-mild`` patient, KST over TCP, the
@@ -205,9 +205,13 @@ class RunMetrics:
     max_abs_error_rad: FloatArray
 
 
-def run_metrics(record: RunRecord, rate_floor: float) -> RunMetrics:
-    """The metrics of every completed iteration of a run, from its recorded outputs."""
-    metrics = [iteration_metrics(y, record.y_d, rate_floor=rate_floor) for y in record.y]
+def run_metrics(record: RunRecord, rate_floor: float, first_sample: int = 0) -> RunMetrics:
+    """The metrics of every completed iteration of a run, from its recorded outputs.
+
+    ``first_sample = 1`` leaves out y(0), the start posture, which no input can change.
+    """
+    y_d = record.y_d[first_sample:]
+    metrics = [iteration_metrics(y[first_sample:], y_d, rate_floor=rate_floor) for y in record.y]
     empty = np.zeros((0, record.y_d.shape[1]))
     return RunMetrics(
         max_error_rate=np.array([m.max_error_rate for m in metrics]) if metrics else empty,
@@ -273,6 +277,9 @@ class LawSummary:
     to_rate : list of (int or None), per seed: first iteration with every rate <= RATE_BOUND.
     to_abs : list of (int or None), per seed: first iteration with every max |e| < ABS_BOUND_DEG.
     median_to_rate, median_to_abs : int or None, medians of those (None: not reached by half).
+    median_rate_from_1 : ndarray, shape (K, 7), as ``median_rate`` over t >= 1 only.
+    to_rate_from_1 : list of (int or None), as ``to_rate`` over t >= 1 only.
+    median_to_rate_from_1 : float or None, their median.
     shifts : list of int, per seed.
     delays : list of (dict or None), per seed: identified delay, confidence and scores.
     saturated : list of int, per seed: samples the guard changed, over all iterations.
@@ -289,6 +296,9 @@ class LawSummary:
     to_abs: list[int | None]
     median_to_rate: float | None
     median_to_abs: float | None
+    median_rate_from_1: FloatArray
+    to_rate_from_1: list[int | None]
+    median_to_rate_from_1: float | None
     shifts: list[int]
     delays: list[dict[str, Any] | None]
     saturated: list[int]
@@ -307,6 +317,8 @@ def summarise(records: Sequence[RunRecord], rate_floor: float) -> LawSummary:
     abs_bound = np.deg2rad(ABS_BOUND_DEG)
     to_rate = [first_iteration(np.all(m.max_error_rate <= RATE_BOUND, axis=1)) for m in metrics]
     to_abs = [first_iteration(np.all(m.max_abs_error_rad < abs_bound, axis=1)) for m in metrics]
+    from_1 = [run_metrics(r, rate_floor, first_sample=1).max_error_rate for r in ordered]
+    to_rate_from_1 = [first_iteration(np.all(m <= RATE_BOUND, axis=1)) for m in from_1]
     floors = [f for f in (replay_floor(r, rate_floor) for r in ordered) if f is not None]
     return LawSummary(
         seeds=[r.seed for r in ordered],
@@ -317,6 +329,9 @@ def summarise(records: Sequence[RunRecord], rate_floor: float) -> LawSummary:
         to_abs=to_abs,
         median_to_rate=median_iteration(to_rate),
         median_to_abs=median_iteration(to_abs),
+        median_rate_from_1=np.median(np.stack([m[:completed] for m in from_1]), axis=0),
+        to_rate_from_1=to_rate_from_1,
+        median_to_rate_from_1=median_iteration(to_rate_from_1),
         shifts=[r.shift for r in ordered],
         delays=[
             None
@@ -385,11 +400,13 @@ def markdown(
         "",
         f"Per seed, the first iteration at which every joint has r <= {RATE_BOUND:g}, and "
         f"every joint max |e| < {ABS_BOUND_DEG:g} deg: median (per seed), '-' = not reached. "
-        f"Worst joint at k = {last}, median over seeds.",
+        f"Worst joint at k = {last}, median over seeds. 't >= 1': without y(0), the start "
+        "posture, which no input can change.",
         "",
         f"| trajectory | variant | to r <= {RATE_BOUND:g} | to max abs e < {ABS_BOUND_DEG:g} deg "
-        f"| worst r, k = {last} | worst max abs e, k = {last} [deg] | shift |",
-        "|---|---|---|---|---|---|---|",
+        f"| to r <= {RATE_BOUND:g}, t >= 1 | worst r, k = {last} | worst r, k = {last}, t >= 1 "
+        f"| worst max abs e, k = {last} [deg] | shift |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for trajectory, by_variant in summaries.items():
         for name in names:
@@ -397,12 +414,14 @@ def markdown(
                 continue
             s = by_variant[name]
             worst_rate = float(s.median_rate[last - 1].max())
+            worst_rate_from_1 = float(s.median_rate_from_1[last - 1].max())
             worst_abs = float(np.rad2deg(s.median_abs_rad[last - 1].max()))
             shifts = ", ".join(sorted({str(v) for v in s.shifts}))
             lines.append(
                 f"| {trajectory} | {name} | {_reach(s.to_rate, s.median_to_rate)} | "
-                f"{_reach(s.to_abs, s.median_to_abs)} | {worst_rate:.4f} | {worst_abs:.3f} | "
-                f"{shifts} |"
+                f"{_reach(s.to_abs, s.median_to_abs)} | "
+                f"{_reach(s.to_rate_from_1, s.median_to_rate_from_1)} | {worst_rate:.4f} | "
+                f"{worst_rate_from_1:.4f} | {worst_abs:.3f} | {shifts} |"
             )
     floors = [
         (trajectory, name, s.floor_rate, s.floor_abs_rad)
@@ -478,6 +497,11 @@ def document(
                 "median_abs_error_rad_per_iteration": floats(s.median_abs_rad),
                 "iterations_to_rate": {"per_seed": s.to_rate, "median": s.median_to_rate},
                 "iterations_to_abs": {"per_seed": s.to_abs, "median": s.median_to_abs},
+                "median_rate_from_t1_per_iteration": floats(s.median_rate_from_1),
+                "iterations_to_rate_from_t1": {
+                    "per_seed": s.to_rate_from_1,
+                    "median": s.median_to_rate_from_1,
+                },
                 "shifts": s.shifts,
                 "delays": s.delays,
                 "saturated_samples": s.saturated,
@@ -543,8 +567,27 @@ def _specs(args: argparse.Namespace, variants: Mapping[str, Variant]) -> list[Ru
     return sorted(specs, key=lambda s: s.trajectory != "circle")
 
 
-def _run_all(specs: Sequence[RunSpec], workers: int) -> None:
+def _recorded(spec: RunSpec) -> bool:
+    """Whether the work folder already holds this run's record, made with the same settings."""
+    if not spec.path.is_file():
+        return False
+    try:
+        record = RunRecord.load(spec.path)
+    except (OSError, ValueError):
+        return False
+    return (
+        record.iterations_planned == spec.iterations
+        and record.replay_y.shape[0] == spec.replay_iterations
+        and (spec.samples is None or record.y_d.shape[0] == spec.samples)
+    )
+
+
+def _run_all(specs: Sequence[RunSpec], workers: int, reuse: bool) -> None:
     started = time.monotonic()
+    kept = [spec for spec in specs if reuse and _recorded(spec)]
+    if kept:
+        print(f"{len(kept)} runs already recorded in the work folder, kept", flush=True)
+    specs = [spec for spec in specs if spec not in kept]
     print(f"{len(specs)} runs on {workers} worker(s)", flush=True)
     done = 0
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -611,6 +654,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         action="store_true",
         help="do not run: write tables and figures from the records in --work-dir",
     )
+    parser.add_argument(
+        "--reuse",
+        action="store_true",
+        help="keep the records already in --work-dir that have the same settings",
+    )
     parser.add_argument("--no-figures", action="store_true", help="tables only")
     args = parser.parse_args(argv)
     if args.quick:
@@ -632,9 +680,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     variants = {name: VARIANTS[name] for name in args.variants}
     specs = _specs(args, variants)
     started = time.monotonic()
-    if not args.render_only:
-        _run_all(specs, args.workers)
-    run_time = time.monotonic() - started
+    timing_file = args.work_dir / "run_time.json"
+    if args.render_only:
+        run_time = (
+            json.loads(timing_file.read_text())["run_time_s"] if timing_file.is_file() else None
+        )
+    else:
+        _run_all(specs, args.workers, args.reuse)
+        run_time = round(time.monotonic() - started, 1)
+        timing_file.write_text(json.dumps({"command": command.strip(), "run_time_s": run_time}))
     records = [RunRecord.load(spec.path) for spec in specs]
     summaries: Summaries = {}
     for trajectory in args.trajectories:
@@ -658,7 +712,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "patient": PATIENT,
         "simulator": "--clock lockstep --arm dynamic",
         "rate_floor_rad": rate_floor,
-        "run_time_s": None if args.render_only else round(run_time, 1),
+        "run_time_s": run_time,
         "run_cpu_s": round(sum(r.wall_time_s for r in records), 1),
     }
     args.out.mkdir(parents=True, exist_ok=True)
@@ -672,7 +726,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in draw_all(records, args.out, rate_floor, _floors(summaries)):
             print(f"wrote {path}")
     print(f"wrote {args.out / 'tables.md'} and {args.out / 'tables.json'}")
-    if not args.render_only:
+    if not args.render_only and run_time is not None:
         print(f"run time {run_time / 60:.1f} min")
     return 0
 
