@@ -16,7 +16,7 @@ outside the datasheet joint range raises :class:`UnsafeCommandError`, and the ar
 
 from __future__ import annotations
 
-from operator import add, le, sub
+from operator import le
 from typing import Protocol
 
 import numpy as np
@@ -219,10 +219,12 @@ class KinematicArm:
         self._pin_model = pinocchio_model(self.model)
         self._pin_data = self._pin_model.createData()
         self._flange_id = self._pin_model.getFrameId(self.model.flange_frame)
-        self._max_step_list = (self.model.velocity_max * physics_dt).tolist()
+        self._max_step = self.model.velocity_max * physics_dt
+        self._min_step = -self._max_step
         self._limits = (self.model.position_min.tolist(), self.model.position_max.tolist())
         self._q = np.array(self.model.homes["zero"], dtype=np.float64)
         self._dq = np.zeros_like(self._q)
+        self._increment = np.zeros_like(self._q)
         self._place_patient()
 
     @property
@@ -250,12 +252,10 @@ class KinematicArm:
         """
         low, high = self._limits
         shape = self._q.shape
-        q, bounds = self._q, self._max_step_list
-        position = q.tolist()
-        increment = [0.0] * len(position)
+        q, increment = self._q, self._increment
+        max_step, min_step = self._max_step, self._min_step
         setpoint = law.setpoint
         taken = 0
-        # Python floats: for seven joints a numpy call costs more than the arithmetic it does.
         try:
             for taken in range(steps):
                 if motion is not None and motion.finished:
@@ -269,13 +269,11 @@ class KinematicArm:
                     and all(map(le, low, values := q_dest.tolist()))
                     and all(map(le, values, high))
                 ):
-                    values = check_joint_positions(q_dest, self.model).tolist()
-                increment = [
-                    bound if step > bound else (-bound if step < -bound else step)
-                    for step, bound in zip(map(sub, values, position), bounds, strict=True)
-                ]
-                position = list(map(add, position, increment))
-                q[:] = position
+                    q_dest = check_joint_positions(q_dest, self.model)
+                np.subtract(q_dest, q, out=increment)
+                np.minimum(increment, max_step, out=increment)
+                np.maximum(increment, min_step, out=increment)
+                np.add(q, increment, out=q)
             taken = steps
         except ValueError as error:
             return taken, error
