@@ -278,7 +278,6 @@ class PinocchioArm:
         setpoint = law.setpoint
         refresh = self._refresh_slow_torques
         aba, world = pin.aba, pin.Convention.WORLD
-        torque_min, torque_max = tau_min.tolist(), tau_max.tolist()
         session_step = self._session_step
         taken = 0
         try:
@@ -301,11 +300,8 @@ class PinocchioArm:
                 # ndarray.dot and slice assignment: a third of np.dot's and np.copyto's cost.
                 q_dest_block[:] = q_dest
                 servo_matrix.dot(servo_input, out=tau_motor)
-                # Saturate only when a torque is out of bounds: a C-level check is cheaper.
-                values = tau_motor.tolist()
-                if not (all(map(le, torque_min, values)) and all(map(le, values, torque_max))):
-                    np.minimum(tau_motor, tau_max, out=tau_motor)
-                    np.maximum(tau_motor, tau_min, out=tau_motor)
+                np.minimum(tau_motor, tau_max, out=tau_motor)
+                np.maximum(tau_motor, tau_min, out=tau_motor)
                 np.multiply(dq, inverse_coulomb_velocity, out=coulomb_shape)
                 np.tanh(coulomb_shape, out=coulomb_shape)
                 net_matrix.dot(net_input, out=tau_net)
