@@ -15,15 +15,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import subprocess
-import sys
-import threading
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
+from controller.simulator import SimulatorProcess, start_simulator
 from fake_robot.arm import KinematicArm
 from fake_robot.server import FakeRobotServer, ServerTiming
 from kstpy.models import load_model
@@ -163,22 +160,6 @@ async def raw_client() -> AsyncIterator[Callable[[int], Awaitable[RawClient]]]:
         await client.close()
 
 
-@dataclass
-class SimulatorProcess:
-    """A ``kst-fake-robot`` subprocess and the address it printed."""
-
-    process: subprocess.Popen[str]
-    host: str
-    port: int
-    stderr_path: Path
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGTERM, then wait; returns the exit status."""
-        if self.process.poll() is None:
-            self.process.terminate()
-        return self.process.wait(timeout)
-
-
 def start_simulator_process(
     *args: str, stderr_path: Path, startup_timeout: float = 30.0
 ) -> SimulatorProcess:
@@ -186,35 +167,10 @@ def start_simulator_process(
 
     Raises
     ------
-    RuntimeError
+    SimulatorStartError
         If the process exits or prints something else first.
     """
-    command = [sys.executable, "-m", "fake_robot", "--port", "0", *args]
-    with stderr_path.open("w") as stderr:
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=stderr, text=True)
-    assert process.stdout is not None
-    line = _readline_with_timeout(process, startup_timeout)
-    prefix = "kst-fake-robot listening on "
-    if not line.startswith(prefix):
-        process.kill()
-        process.wait()
-        raise RuntimeError(f"simulator did not start: {line!r}; {stderr_path.read_text()}")
-    host, port = line[len(prefix) :].strip().rsplit(":", 1)
-    return SimulatorProcess(process, host, int(port), stderr_path)
-
-
-def _readline_with_timeout(process: subprocess.Popen[str], timeout: float) -> str:
-    assert process.stdout is not None
-    result: list[str] = []
-
-    def read() -> None:
-        assert process.stdout is not None
-        result.append(process.stdout.readline())
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    reader.join(timeout)
-    return result[0] if result else ""
+    return start_simulator(*args, log_path=stderr_path, startup_timeout=startup_timeout)
 
 
 @pytest.fixture

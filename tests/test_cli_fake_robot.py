@@ -76,7 +76,7 @@ def test_a_faithful_simulator_exits_after_end(tmp_path: Path) -> None:
         sock.sendall(b"end\n")
         assert sock.recv(1024) == b""
     assert simulator.process.wait(10.0) == 0
-    assert '"server.terminated"' in simulator.stderr_path.read_text()
+    assert '"server.terminated"' in simulator.log_path.read_text()
 
 
 def use_config(path: Path) -> None:
