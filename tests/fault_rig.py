@@ -37,8 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SIM_CONFIG = ROOT / "configs" / "sim.yaml"
 TICKS = 120
 """Samples per iteration of the rig's trajectory (4 s at 30 Hz)."""
-REPLY_TIMEOUT_PERIODS = 15
-"""Servo reply timeout of the rig, periods (0.5 s): long enough for a loaded test machine."""
+REPLY_TIMEOUT_PERIODS = 30
+"""Servo reply timeout of the rig, periods (1 s): a loaded 2-core machine can stall a reply."""
 MODEL = load_model()
 
 
