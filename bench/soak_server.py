@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import random
 import re
 import subprocess
@@ -125,6 +124,7 @@ async def enter(reader: asyncio.StreamReader, writer: asyncio.StreamWriter, stat
 
 async def session(port: int, rng: random.Random, counts: Counter[str]) -> None:
     reader, writer = await asyncio.open_connection(HOST, port, limit=2**24)
+    ends = False
     try:
         writer.write(b"getJointsPositions\n")
         q = np.array(protocol.parse_values((await reader.readline()).decode().strip(), 7))
@@ -140,9 +140,8 @@ async def session(port: int, rng: random.Random, counts: Counter[str]) -> None:
         writer.write(stream + b"\ngetPin3\n")
         await writer.drain()
         if ends:
+            await asyncio.wait_for(reader.read(), 10.0)  # everything up to the server's close
             counts["sessions ended by an end line"] += 1
-            with contextlib.suppress(ConnectionError):  # a close with unread data is a reset
-                await asyncio.wait_for(reader.read(), 10.0)  # everything up to the close
             return
         seen = 0
         while seen < pins + 1:
@@ -155,6 +154,9 @@ async def session(port: int, rng: random.Random, counts: Counter[str]) -> None:
             counts["replies checked"] += 1
             if body and not REPLY.fullmatch(body):
                 counts["FAIL malformed reply"] += 1
+    except ConnectionError:
+        # After an end line the server closes with our bytes unread: a reset, as expected.
+        counts["sessions ended by an end line" if ends else "FAIL connection reset"] += 1
     except TimeoutError:
         counts["FAIL no answer within 10 s"] += 1
     finally:

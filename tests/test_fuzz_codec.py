@@ -47,6 +47,15 @@ def java_parse_double(token: str) -> float | None:
     return float(core[:-1] if core[-1] in "fFdD" else core)
 
 
+def control_padded(token: str) -> bool:
+    """Whether the token is padded with control characters Java trims but ``str.strip`` keeps.
+
+    kstpy refuses such a number (``\x011.0``), where Java trims and reads it: stricter than the
+    server, never a misreading. Every other difference from Java is a failure.
+    """
+    return token.strip() != token.strip(_JAVA_TRIM)
+
+
 def same(a: float, b: float) -> bool:
     """Equal as doubles: NaN equals NaN, and 0.0 and -0.0 differ."""
     if math.isnan(a) or math.isnan(b):
@@ -123,9 +132,7 @@ def check_parse_number(token: str) -> None:
     try:
         value = protocol.parse_number(token)
     except KstProtocolError:
-        # Stricter than Java only where the number is padded with control characters that
-        # Python's str.strip keeps (\x00-\x08, \x0e-\x1b): refused, never misread.
-        assert expected is None or token.strip() != token.strip(_JAVA_TRIM), token
+        assert expected is None or control_padded(token), token
         return
     assert expected is not None, f"{token!r} parsed to {value!r}; Java refuses it"
     assert same(value, expected), (token, value, expected)
@@ -227,7 +234,7 @@ def test_word_and_pin_replies_are_recognised_or_refused(examples: int) -> None:
         try:
             pin = protocol.parse_pin(line)
         except KstProtocolError:
-            assert java_parse_double(line) not in (0.0, 1.0)
+            assert java_parse_double(line) not in (0.0, 1.0) or control_padded(line), line
         else:
             assert java_parse_double(line) == (1.0 if pin else 0.0)
 
