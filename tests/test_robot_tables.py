@@ -58,6 +58,11 @@ def experiment(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     }
 
 
+def _json(values: np.ndarray) -> list[float]:
+    """Values as the JSON document holds them: 6 significant digits."""
+    return [float(f"{v:.6g}") for v in values]
+
+
 def _record(work: Path, trajectory: str, variant: str) -> RunRecord:
     return RunRecord.load(work / f"{trajectory}-{variant}-seed0.npz")
 
@@ -82,8 +87,8 @@ def test_json_metrics_equal_metrics_recomputed_from_the_records(
         record = _record(experiment["work"], entry["trajectory"], entry["variant"])
         for k in range(ITERATIONS):
             metrics = iteration_metrics(record.y[k], record.y_d, rate_floor=RATE_FLOOR)
-            assert entry["max_error_rate"][k] == metrics.max_error_rate.tolist()
-            assert entry["max_abs_error_rad"][k] == metrics.max_abs_error_rad.tolist()
+            assert entry["max_error_rate"][k] == _json(metrics.max_error_rate)
+            assert entry["max_abs_error_rad"][k] == _json(metrics.max_abs_error_rad)
 
 
 def test_markdown_table_shows_the_recomputed_rates(experiment: dict[str, Any]) -> None:
@@ -114,11 +119,11 @@ def test_iterations_to_reach_are_recomputed_from_the_records(experiment: dict[st
             below_1 = [bool(np.all(m.max_error_rate <= 0.01)) for m in from_1]
             expected_1 = below_1.index(True) + 1 if True in below_1 else None
             assert entry["iterations_to_rate_from_t1"]["per_seed"] == [expected_1]
-            assert entry["median_rate_from_t1_per_iteration"][-1] == (
-                from_1[-1].max_error_rate.tolist()
+            assert entry["median_rate_from_t1_per_iteration"][-1] == _json(
+                from_1[-1].max_error_rate
             )
-            assert entry["max_error_rate_median"][str(ITERATIONS)] == (
-                metrics[-1].max_error_rate.tolist()
+            assert entry["max_error_rate_median"][str(ITERATIONS)] == _json(
+                metrics[-1].max_error_rate
             )
 
 
@@ -130,7 +135,7 @@ def test_floor_is_the_replays_spread_about_their_mean(experiment: dict[str, Any]
         errors = [np.abs(np.sqrt(2.0) * (y - mean)).max(axis=0) for y in record.replay_y]
         expected = np.median(errors, axis=0)
         floor = tables[trajectory][robot_tables.REPLAY_VARIANT]["floor_abs_rad"]
-        np.testing.assert_allclose(floor, expected, rtol=1e-12, atol=1e-15)
+        assert floor == _json(expected)
         assert tables[trajectory]["uchailc"]["floor_abs_rad"] is None
 
 
@@ -148,8 +153,10 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
     }
     assert set(doc["settings"]) == {
         "command",
-        "created",
         "git_commit",
+        "finished",
+        "rendered_by",
+        "rendered",
         "seeds",
         "iterations",
         "replay_iterations",

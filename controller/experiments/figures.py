@@ -237,7 +237,8 @@ def draw_convergence(
             for row, values in enumerate((errors, rates)):
                 ax = axes[row, column]
                 low, mid, high = np.percentile(values, [25, 50, 75], axis=0)
-                ax.semilogy(k, mid, color=COLOURS[variant], lw=1.2, label=variant)
+                style = "--" if "no_compensation" in variant else "-"
+                ax.semilogy(k, mid, color=COLOURS[variant], lw=1.2, ls=style, label=variant)
                 ax.fill_between(k, low, high, color=COLOURS[variant], alpha=0.15)
         axes[0, column].axhline(0.5, color="black", lw=0.8, ls="--", label="0.5 deg")
         axes[1, column].axhline(0.01, color="black", lw=0.8, ls="--", label="r = 0.01")
@@ -251,9 +252,10 @@ def draw_convergence(
         axes[1, column].set_xlabel("iteration k")
         for row in range(2):
             axes[row, column].grid(True, which="both", alpha=0.3)
-    axes[0, -1].legend(fontsize=7)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=5, fontsize=7)
     fig.suptitle("Maximum tracking error per iteration (median and quartiles over seeds)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     return _save(fig, path)
 
 

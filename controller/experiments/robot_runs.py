@@ -1,8 +1,9 @@
 """One learning run on the simulated robot through the real stack, recorded to a ``.npz`` file.
 
 A run is one law variant on one trajectory with one patient seed. It starts ``python -m
-fake_robot --port 0 --clock lockstep --arm dynamic --patient NAME --seed S`` as a subprocess,
-connects with :func:`kstpy.connect` over TCP on loopback, and drives
+fake_robot --port 0 --clock lockstep --arm dynamic --patient NAME --seed S`` as a subprocess
+(:func:`controller.simulator.start_simulator`), connects with :func:`kstpy.connect` over TCP on
+loopback, and drives
 :meth:`controller.engine.IterationEngine.run_iteration` exactly as the daemon does
 (:class:`controller.service.Daemon`): a :class:`~controller.config.Config` from
 ``configs/sim.yaml`` (``pace: asap``), :class:`~controller.safety.SafetyLimits` from the robot
@@ -29,9 +30,6 @@ disturbance in every iteration.
 from __future__ import annotations
 
 import asyncio
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
@@ -46,6 +44,7 @@ from controller.config import Config, load_config
 from controller.engine import IterationAborted, IterationEngine
 from controller.laws import identify_delay, law_from_config
 from controller.safety import SafetyLimits, SafetyViolation
+from controller.simulator import start_simulator
 from controller.trajectories import initial_input, load_trajectory
 from kstpy.errors import KstError
 from kstpy.models import load_model
@@ -55,7 +54,6 @@ __all__ = [
     "SIM_CONFIG",
     "RunRecord",
     "RunSpec",
-    "SimulatorError",
     "Variant",
     "run",
 ]
@@ -69,10 +67,6 @@ MAX_DELAY = 5
 STARTUP_TIMEOUT_S = 60.0
 """Longest wait for the simulator's listening line."""
 RECORD_FORMAT = "robot-run/1"
-
-
-class SimulatorError(RuntimeError):
-    """The simulator subprocess did not start."""
 
 
 @dataclass(frozen=True)
@@ -275,75 +269,6 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def start_simulator(
-    seed: int, patient: str, log_path: Path
-) -> tuple[subprocess.Popen[str], str, int]:
-    """Start the lockstep dynamic simulator on a free loopback port.
-
-    Returns
-    -------
-    process, host, port
-
-    Raises
-    ------
-    SimulatorError
-        If it exits or prints something else than its listening line first.
-    """
-    command = [
-        sys.executable,
-        "-m",
-        "fake_robot",
-        "--host",
-        "127.0.0.1",
-        "--port",
-        "0",
-        "--clock",
-        "lockstep",
-        "--arm",
-        "dynamic",
-        "--patient",
-        patient,
-        "--seed",
-        str(seed),
-    ]
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    with log_path.open("w") as log:
-        process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=log, text=True)
-    line = _first_line(process, STARTUP_TIMEOUT_S)
-    prefix = "kst-fake-robot listening on "
-    if not line.startswith(prefix):
-        stop_simulator(process)
-        raise SimulatorError(f"simulator did not start: {line!r}; see {log_path}")
-    host, port = line[len(prefix) :].strip().rsplit(":", 1)
-    return process, host, int(port)
-
-
-def _first_line(process: subprocess.Popen[str], timeout: float) -> str:
-    lines: list[str] = []
-
-    def read() -> None:
-        assert process.stdout is not None
-        lines.append(process.stdout.readline())
-
-    reader = threading.Thread(target=read, daemon=True)
-    reader.start()
-    reader.join(timeout)
-    return lines[0] if lines else ""
-
-
-def stop_simulator(process: subprocess.Popen[str], timeout: float = 10.0) -> None:
-    """SIGTERM the simulator and wait; SIGKILL if it does not end."""
-    if process.poll() is None:
-        process.terminate()
-        try:
-            process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-    if process.stdout is not None:
-        process.stdout.close()
-
-
 def limits_from_config(config: Config) -> SafetyLimits:
     """The safety limits exactly as the daemon derives them from its configuration."""
     return SafetyLimits.from_model(
@@ -362,14 +287,27 @@ def run(spec: RunSpec) -> RunRecord:
     iteration, with the reason in ``aborted``.
     """
     started = time.monotonic()
-    process, host, port = start_simulator(
-        spec.seed, spec.patient, spec.path.with_suffix(".simulator.log")
+    simulator = start_simulator(
+        "--host",
+        "127.0.0.1",
+        "--clock",
+        "lockstep",
+        "--arm",
+        "dynamic",
+        "--patient",
+        spec.patient,
+        "--seed",
+        str(spec.seed),
+        log_path=spec.path.with_suffix(".simulator.log"),
+        startup_timeout=STARTUP_TIMEOUT_S,
     )
     try:
-        config = load_config(spec.config_path, {"robot.host": host, "robot.port": port})
+        config = load_config(
+            spec.config_path, {"robot.host": simulator.host, "robot.port": simulator.port}
+        )
         record = asyncio.run(_run_async(spec, config))
     finally:
-        stop_simulator(process)
+        simulator.stop()
     record = replace(record, wall_time_s=time.monotonic() - started)
     record.save(spec.path)
     return record

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import hashlib
 import json
+import re
 import subprocess
 import sys
 import time
@@ -58,11 +60,14 @@ __all__ = [
     "replay_floor",
     "run_metrics",
     "summarise",
+    "to_json",
 ]
 
 FloatArray = NDArray[np.float64]
 
 DOCUMENT_FORMAT = "robot-tables/1"
+JSON_DIGITS = 6
+"""Significant digits of the floats in the JSON document."""
 TABLE_ITERATIONS = (5, 10, 20, 30, 40)
 """Iterations shown in the paper's Tables I and II."""
 RATE_BOUND = 0.01
@@ -72,6 +77,7 @@ ABS_BOUND_DEG = 0.5
 TRAJECTORIES = ("circle", "drinking")
 PATIENT = "stroke-mild"
 REPO = Path(__file__).resolve().parents[2]
+
 
 _UCHAILC_PAPER: dict[str, Any] = {
     "beta1": 0.9,
@@ -520,6 +526,34 @@ def document(
     }
 
 
+def _significant(value: Any) -> Any:
+    if isinstance(value, float):
+        return float(f"{value:.{JSON_DIGITS}g}")
+    if isinstance(value, list):
+        return [_significant(item) for item in value]
+    if isinstance(value, dict):
+        return {key: _significant(item) for key, item in value.items()}
+    return value
+
+
+_ATOM = r"(?:-?[0-9][-0-9.e+]*|null|true|false)"
+_FLAT_LIST = re.compile(rf"\[\s*({_ATOM}(?:,\s*{_ATOM})*)\s*\]")
+
+
+def to_json(doc: Mapping[str, Any]) -> str:
+    """The document as JSON text, floats to :data:`JSON_DIGITS` significant digits.
+
+    Lists of plain values are written on one line each, so that the file stays small and
+    readable (a (K, 7) array becomes K lines).
+    """
+    text = json.dumps(_significant(dict(doc)), indent=1)
+
+    def one_line(match: re.Match[str]) -> str:
+        return "[" + ", ".join(part.strip() for part in match.group(1).split(",")) + "]"
+
+    return _FLAT_LIST.sub(one_line, text) + "\n"
+
+
 def _floors(summaries: Summaries) -> dict[str, tuple[float, float]]:
     """Per trajectory, the worst joint's fixed-input floor: (rate, max |e| in deg)."""
     floors = {}
@@ -531,6 +565,18 @@ def _floors(summaries: Summaries) -> dict[str, tuple[float, float]]:
                     float(np.rad2deg(s.floor_abs_rad.max())),
                 )
     return floors
+
+
+def _run_file_name(specs: Sequence[RunSpec]) -> str:
+    """Name of the file, in the work folder, that says how a set of runs was recorded.
+
+    The command, commit, end and wall time of the run that recorded exactly these specs; keyed by
+    the specs, so that experiments sharing a work folder (``--reuse``) keep their own.
+    """
+    key = "\n".join(
+        sorted(f"{s.path.name} {s.iterations} {s.replay_iterations} {s.samples}" for s in specs)
+    )
+    return f"run-{hashlib.sha256(key.encode()).hexdigest()[:12]}.json"
 
 
 def _git_commit() -> str:
@@ -679,16 +725,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     rate_floor = load_config(args.config).safety.rate_floor_rad
     variants = {name: VARIANTS[name] for name in args.variants}
     specs = _specs(args, variants)
-    started = time.monotonic()
-    timing_file = args.work_dir / "run_time.json"
+    now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    run_file = args.work_dir / _run_file_name(specs)
     if args.render_only:
-        run_time = (
-            json.loads(timing_file.read_text())["run_time_s"] if timing_file.is_file() else None
-        )
+        run_info = json.loads(run_file.read_text()) if run_file.is_file() else {}
     else:
+        started = time.monotonic()
         _run_all(specs, args.workers, args.reuse)
-        run_time = round(time.monotonic() - started, 1)
-        timing_file.write_text(json.dumps({"command": command.strip(), "run_time_s": run_time}))
+        run_info = {
+            "command": command.strip(),
+            "git_commit": _git_commit(),
+            "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+            "run_time_s": round(time.monotonic() - started, 1),
+        }
+        run_file.write_text(json.dumps(run_info, indent=1) + "\n")
+    run_time = run_info.get("run_time_s")
     records = [RunRecord.load(spec.path) for spec in specs]
     summaries: Summaries = {}
     for trajectory in args.trajectories:
@@ -701,9 +752,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
     seeds = list(range(args.seeds))
     settings = {
-        "command": command.strip(),
-        "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "git_commit": _git_commit(),
+        "command": run_info.get("command"),
+        "git_commit": run_info.get("git_commit"),
+        "finished": run_info.get("finished"),
+        "rendered_by": command.strip(),
+        "rendered": now,
         "seeds": seeds,
         "iterations": args.iterations,
         "replay_iterations": args.replay,
@@ -718,7 +771,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "tables.md").write_text(markdown(summaries, variants, seeds, rate_floor))
     doc = document(records, summaries, variants, settings, rate_floor)
-    (args.out / "tables.json").write_text(json.dumps(doc, indent=1) + "\n")
+    (args.out / "tables.json").write_text(to_json(doc))
     print((args.out / "tables.md").read_text())
     if not args.no_figures:
         from controller.experiments.figures import draw_all
