@@ -32,7 +32,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -196,7 +196,7 @@ class RunRecord:
     saturated: NDArray[np.int64]
     iterations_planned: int
     aborted: str = ""
-    wall_time_s: float = field(default=0.0)
+    wall_time_s: float = 0.0
 
     @property
     def completed(self) -> int:
@@ -269,7 +269,7 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def limits_from_config(config: Config) -> SafetyLimits:
+def _limits_from_config(config: Config) -> SafetyLimits:
     """The safety limits exactly as the daemon derives them from its configuration."""
     return SafetyLimits.from_model(
         load_model(config.robot.model),
@@ -319,7 +319,7 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
     samples = trajectory.q.shape[0] if spec.samples is None else spec.samples
     y_d = np.array(trajectory.q[:samples])
     u1 = np.array(initial_input(trajectory, variant.initial_input)[:samples])
-    engine = IterationEngine(config, limits_from_config(config))
+    engine = IterationEngine(config, _limits_from_config(config))
     params = dict(variant.params)
     law = law_from_config(variant.law, params, n_joints=7)
     state = law.initial_state(u1, y_d)

@@ -12,15 +12,19 @@ engine with its guard, the law. Runs are spread over ``--workers`` processes, ea
 own simulator. The records (inputs and outputs of every iteration) go to ``--work-dir``; the
 tables (Markdown and JSON) and the figures (PNG) to ``--out``.
 
-Variants (:data:`VARIANTS`): UCHAILC with the paper's robot parameters and u_1; MFAILC with
-Hou-style step sizes (the paper gives none) and with UCHAILC's step sizes (the fair comparison);
-and both with this project's improvements: u_1 = the desired trajectory and the learning shift
-identified from the first iteration's data.
+Variants (:data:`DEFAULT_VARIANTS` of :data:`VARIANTS`): UCHAILC with the paper's robot
+parameters and u_1; MFAILC with Hou-style step sizes (the paper gives none) and with UCHAILC's
+step sizes (the fair comparison); both with this project's improvements (u_1 = the desired
+trajectory and the learning shift identified from the first iteration's data); and improved
+UCHAILC without its uncertainty compensation. The other variants are ablations. The converged
+input of :data:`REPLAY_VARIANT` is replayed without learning to measure the fixed-input floor.
 
 Metrics, per iteration and joint (:func:`controller.metrics.iteration_metrics`, the daemon's):
 the max tracking error rate of eq. (46) with the denominator floored at ``rate_floor_rad`` of the
-configuration (0.05 rad), and the max absolute error. Tables give medians over seeds; "iterations
-to" is, per seed, the first iteration at which every joint meets the bound, and its median.
+configuration (0.05 rad), and the max absolute error, over all samples and over t >= 1 (without
+the start posture, which no input changes). Tables give medians over seeds; "iterations to" is,
+per seed, the first iteration at which every joint meets the bound, and its median. The results
+and their reading are in ``docs/results.md``.
 """
 
 from __future__ import annotations
