@@ -697,8 +697,16 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--samples", type=int, help="use only the first T samples of each trajectory"
     )
     parser.add_argument("--config", type=Path, default=SIM_CONFIG, help="daemon configuration")
-    parser.add_argument("--out", type=Path, default=REPO / "docs" / "results")
-    parser.add_argument("--work-dir", type=Path, default=REPO / "runs" / "robot_tables")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        help="tables and figures (default docs/results; --quick: out/robot_tables_quick)",
+    )
+    parser.add_argument(
+        "--work-dir",
+        type=Path,
+        help="run records (default runs/robot_tables; --quick: runs/robot_tables_quick)",
+    )
     parser.add_argument(
         "--render-only",
         action="store_true",
@@ -713,6 +721,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.quick:
         args.seeds, args.iterations, args.replay = 1, 10, 2
+    # a quick run must not overwrite the full run's records and results
+    if args.out is None:
+        args.out = REPO / "out" / "robot_tables_quick" if args.quick else REPO / "docs" / "results"
+    if args.work_dir is None:
+        args.work_dir = REPO / "runs" / ("robot_tables_quick" if args.quick else "robot_tables")
     if args.seeds < 1 or args.iterations < 1 or args.workers < 1 or args.replay < 0:
         parser.error("--seeds, --iterations and --workers must be positive, --replay >= 0")
     if args.samples is not None and args.samples < 30:
