@@ -301,24 +301,27 @@ _JAVA_DOUBLE = re.compile(
       | Infinity
       | ( \d+\.?\d* | \.\d+ ) ([eE][+-]?\d+)? [fFdD]?
     )""",
-    re.VERBOSE,
+    re.VERBOSE | re.ASCII,
 )
+_JAVA_TRIM = "".join(map(chr, range(33)))
+"""What Java's ``String.trim`` removes: every character up to and including the space."""
 
 
 def parse_number(token: str) -> float:
     """Parse one number as Java ``Double.parseDouble`` does.
 
-    Accepts surrounding white space, an optional sign, decimal and exponent
-    forms (``1e-05``, ``1.0E-4``, ``.5``, ``1.``), ``NaN``, ``Infinity`` and a
-    type suffix (``1.5d``). A literal too large for a double is infinite, as in
-    Java. Hexadecimal floating-point text is not accepted.
+    Accepts surrounding white space and control characters (Java's ``trim``;
+    Unicode spaces and non-ASCII digits are refused, as in Java), an optional
+    sign, decimal and exponent forms (``1e-05``, ``1.0E-4``, ``.5``, ``1.``),
+    ``NaN``, ``Infinity`` and a type suffix (``1.5d``). A literal too large for a
+    double is infinite, as in Java. Hexadecimal floating-point text is refused.
 
     Raises
     ------
     KstProtocolError
         For anything else, e.g. a comma decimal ``0,5``, an empty token, ``inf``.
     """
-    text = token.strip()
+    text = token.strip(_JAVA_TRIM)
     if not _JAVA_DOUBLE.fullmatch(text):
         raise KstProtocolError(f"not a number: {token[:40]!r}")
     if text[-1] in "fFdD":
@@ -509,7 +512,7 @@ def parse_values(line: str, count: int) -> tuple[float, ...]:
     tokens = line.split("_")
     if tokens[-1] == "":
         del tokens[-1]
-    if len(tokens) == count:
+    if len(tokens) == count and line.isascii():
         # The servo hot path: a finite float() result is text Double.parseDouble accepts
         # (signs, digits, one point, an exponent, white space; "_" cannot occur). Anything
         # else (NaN, Infinity, type suffixes, empty tokens, errors) takes the strict path.
