@@ -46,7 +46,9 @@ logging:
   level: info
 
 laws:
-  # The paper's robot parameters (Section IV-B).
+  # The paper's robot parameters (Section IV-B), with one change: the uncertainty compensation
+  # (12), (16), (18), (19) is off. On the simulated arm its estimate drifts and UCHAILC diverges
+  # after about 8 iterations (README "Results"); `compensation: true` is the paper's law.
   uchailc:
     beta1: 0.9
     beta2: 0.6
@@ -61,6 +63,7 @@ laws:
     phi1: 1.0
     psi1: 0.75
     shift: 0
+    compensation: false
   # MFAILC at UCHAILC's step sizes (eta = beta2, mu = delta2, rho = beta4, lam = delta4).
   mfailc:
     eta: 0.6
