@@ -134,7 +134,7 @@ async def session(port: int, rng: random.Random, counts: Counter[str]) -> None:
         counts[f"state {state}"] += 1
         await enter(reader, writer, state)
         stream = hostile_stream(rng)
-        pins, ends = earned(stream)
+        pins, ends = earned(stream + b"\n")  # the probe's LF ends the last line
         counts["lines sent"] += stream.count(b"\n") + 1
         counts["bytes sent"] += len(stream)
         writer.write(stream + b"\ngetPin3\n")

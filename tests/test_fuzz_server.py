@@ -205,7 +205,7 @@ async def hostile_session(server: FakeRobotServer, state: str, payload: bytes) -
     client = await RawClient.connect(server.port)
     try:
         await enter(client, server, state)
-        pins, ends = pin_replies_earned(payload)
+        pins, ends = pin_replies_earned(payload + b"\n")  # the probe ends the last line
         await client.send(payload + b"\ngetPin3\n")
         if ends:
             assert await client.at_eof(timeout=10.0), "a line starting with end closes the session"
@@ -338,7 +338,7 @@ async def test_hostile_servo_targets_never_move_the_arm_out_of_its_range(state: 
                 else:
                     line = hostile_line(rng, wire)
                 await client.send(line + b"\ngetPin3\n")
-                for reply in await read_until_pins(client, 1 + pin_replies_earned(line)[0]):
+                for reply in await read_until_pins(client, 1 + pin_replies_earned(line + b"\n")[0]):
                     if reply.endswith(b"_") and reply.count(b"_") == 7 and wire.endswith("JP_"):
                         assert within_range(np.array(reply_numbers(reply + b"\n")))
                 assert within_range(server.arm.q)
@@ -417,13 +417,9 @@ async def test_floods_of_hostile_bytes_leave_memory_bounded(megabytes: int, tmp_
     assert after - before < 16 * 1024, f"resident size grew from {before} to {after} KiB"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="fake_robot/server.py FakeRobotServer.close(): writer.close() waits to flush a write "
-    "buffer that a non-reading client never drains, and close() then awaits that connection's "
-    "handler forever, so kst-fake-robot ignores SIGTERM while such a client stays connected",
-)
 async def test_close_returns_while_a_client_is_connected_but_not_reading() -> None:
+    """Found by this fuzzing: close() used to wait forever on the unsent replies of a client that
+    does not read, so kst-fake-robot ignored SIGTERM (fixed in fake_robot b3aeada)."""
     async with simulator("idle") as server:
         client = await RawClient.connect(server.port)
         try:
