@@ -47,15 +47,6 @@ def java_parse_double(token: str) -> float | None:
     return float(core[:-1] if core[-1] in "fFdD" else core)
 
 
-def control_padded(token: str) -> bool:
-    """Whether the token is padded with control characters Java trims but ``str.strip`` keeps.
-
-    kstpy refuses such a number (``\x011.0``), where Java trims and reads it: stricter than the
-    server, never a misreading. Every other difference from Java is a failure.
-    """
-    return token.strip() != token.strip(_JAVA_TRIM)
-
-
 def same(a: float, b: float) -> bool:
     """Equal as doubles: NaN equals NaN, and 0.0 and -0.0 differ."""
     if math.isnan(a) or math.isnan(b):
@@ -132,15 +123,15 @@ def check_parse_number(token: str) -> None:
     try:
         value = protocol.parse_number(token)
     except KstProtocolError:
-        assert expected is None or control_padded(token), token
+        assert expected is None, f"{token!r} refused; Java reads {expected!r}"
         return
     assert expected is not None, f"{token!r} parsed to {value!r}; Java refuses it"
     assert same(value, expected), (token, value, expected)
 
 
 @pytest.mark.parametrize("examples", EXAMPLES)
-def test_parse_number_reads_ascii_text_as_java_or_refuses_it(examples: int) -> None:
-    run_property(examples, check_parse_number, st.one_of(hostile_ascii, java_numbers))
+def test_parse_number_reads_any_text_as_java_or_refuses_it(examples: int) -> None:
+    run_property(examples, check_parse_number, st.one_of(hostile_ascii, java_numbers, st.text()))
 
 
 @pytest.mark.parametrize("examples", EXAMPLES)
@@ -153,18 +144,13 @@ def test_every_java_number_parses_to_its_value(examples: int) -> None:
     run_property(examples, check, java_numbers, padding, padding)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kstpy/protocol.py parse_number: the pattern's \\d matches any Unicode digit and "
-    "str.strip() removes Unicode white space (U+00A0, U+0085, U+2003...), so text that "
-    "Double.parseDouble refuses is read as a number",
-)
 @pytest.mark.parametrize(
     "token",
     ["\u0661\u0662", "\uff11", "\xa00.5", "\x850.5", "0.5\u2003"],
     ids=["arabic-indic-12", "fullwidth-1", "nbsp-prefix", "nel-prefix", "em-space-suffix"],
 )
 def test_non_ascii_digits_and_spaces_are_refused_as_java_does(token: str) -> None:
+    """Found by this fuzzing: they used to be read as numbers (fixed in kstpy d6d928c)."""
     with pytest.raises(KstProtocolError):
         protocol.parse_number(token)
 
@@ -204,7 +190,7 @@ def test_parse_values_reads_a_reply_as_java_or_refuses_it(examples: int) -> None
     run_property(
         examples,
         check_parse_values,
-        st.one_of(reply_lines(), ascii_text),
+        st.one_of(reply_lines(), ascii_text, st.text()),
         st.sampled_from([3, 6, 7]),
     )
 
@@ -234,7 +220,7 @@ def test_word_and_pin_replies_are_recognised_or_refused(examples: int) -> None:
         try:
             pin = protocol.parse_pin(line)
         except KstProtocolError:
-            assert java_parse_double(line) not in (0.0, 1.0) or control_padded(line), line
+            assert java_parse_double(line) not in (0.0, 1.0), line
         else:
             assert java_parse_double(line) == (1.0 if pin else 0.0)
 
@@ -269,7 +255,7 @@ def check_parse_request(line: str) -> None:
 
 @pytest.mark.parametrize("examples", EXAMPLES)
 def test_parse_request_dispatches_and_reads_as_java_or_refuses(examples: int) -> None:
-    run_property(examples, check_parse_request, st.one_of(request_lines(), ascii_text))
+    run_property(examples, check_parse_request, st.one_of(request_lines(), ascii_text, st.text()))
 
 
 @pytest.mark.parametrize("examples", EXAMPLES)
