@@ -25,12 +25,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import SimulatorProcess, start_simulator_process
+from conftest import start_simulator_process
 from daemon_harness import start_daemon, write_config
 from fault_rig import REPLY_TIMEOUT_PERIODS, TICKS, Rig, daemon_rig, short_circle
 from proxy import Faults, LineFilter
 
 from controller.service import serve_control
+from controller.simulator import SimulatorProcess
 from controller.store import RunStore
 from fake_robot.motion import HoldPosition
 from kstpy.models import load_model
