@@ -152,7 +152,7 @@ class Daemon:
         """Stop safely: end the running iteration held, close the robot, flush telemetry."""
         self.notifier.stopping()
         if self._task is not None and not self._task.done():
-            self._stop.set()
+            self.stop()  # a run ends held within a period; a homing is abandoned, not awaited
             with contextlib.suppress(Exception):
                 await self._task
         await self._disconnect()

@@ -136,3 +136,29 @@ def test_kst_demo_writes_summary_recording_and_plot(tmp_path: Path) -> None:
     assert (out / "session.rrd").stat().st_size > 10_000
     assert (out / "convergence.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert " 2 " in result.stdout.splitlines()[-4] or "2 iterations" in result.stdout
+
+
+def test_sigterm_during_homing_abandons_the_motion_and_exits(tmp_path: Path) -> None:
+    sim = start_simulator_process(
+        "--clock", "realtime", "--arm", "kinematic", stderr_path=tmp_path / "sim.log"
+    )
+    try:
+        far = [2.5, 0.64, 0.0, -1.04, 0.0, 1.46, 0.0]  # about 27 s of PTP at 10 % speed
+        config = write_config(
+            tmp_path,
+            sim.port,
+            robot={"home": far, "ptp_rel_vel": 0.1},
+            control={"pace": "realtime"},
+        )
+        daemon = start_daemon(config, tmp_path / "c.log")
+        daemon.request({"cmd": "home"})
+        daemon.wait_for(lambda s: s["state"] == "homing")
+        time.sleep(0.5)
+        daemon.process.terminate()
+        assert daemon.process.wait(10) == 0, "SIGTERM must not wait for the whole motion"
+        events = [e["event"] for e in daemon.log_events()]
+        assert "safety.abort" in events
+        assert "homing.finished" not in events
+        assert events[-1] == "service.stopped"
+    finally:
+        sim.stop()
