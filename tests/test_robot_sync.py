@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -44,6 +45,9 @@ def test_blocking_calls_return_what_the_async_api_returns(
         with robot.direct_servo_joints() as servo:
             assert servo.step(np.zeros(7)).tolist() == JOINTS
             servo.send(np.zeros(7))
+    deadline = time.monotonic() + 5.0  # the server's thread reads the last line on its own time
+    while server.received[-1] != "end" and time.monotonic() < deadline:
+        time.sleep(0.01)
     assert server.received[-1] == "end"
     assert server.received[:5] == [
         "getJointsPositions",
