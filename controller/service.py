@@ -266,6 +266,9 @@ class Daemon:
             self._stop.set()
             if self.state == "running":
                 self.state = "stopping"
+                if self.progress is not None and self.progress.tick == 0 and self._task:
+                    # still on the PTP to the start posture: abandon it, as a homing
+                    self._task.cancel()
             elif self._task is not None:
                 # KST cannot interrupt a PTP motion; cancelling it fails the connection (kstpy
                 # sends ``end``), and a server that honours ``end`` holds the arm where it is.
@@ -318,6 +321,16 @@ class Daemon:
                     break
         except IterationStopped as exc:
             log.info("iteration.stopped", run_id=run.run_id, tick=exc.tick)
+        except asyncio.CancelledError:
+            task = asyncio.current_task()
+            if not self._stop.is_set() or task is None:
+                raise
+            task.uncancel()  # cancelled by stop() during the approach motion
+            await self._enter_fault(
+                "stopped by request during the motion to the start posture; the motion was "
+                "abandoned (a real LTS server finishes a PTP)"
+            )
+            return
         except (IterationAborted, SafetyViolation, KstError, OSError, StoreError) as exc:
             await self._enter_fault(str(exc))
             return

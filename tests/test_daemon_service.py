@@ -162,3 +162,28 @@ def test_sigterm_during_homing_abandons_the_motion_and_exits(tmp_path: Path) -> 
         assert events[-1] == "service.stopped"
     finally:
         sim.stop()
+
+
+def test_stop_during_the_approach_motion_abandons_it(tmp_path: Path) -> None:
+    far = [2.5, 0.64, 0.0, -1.04, 0.0, 1.46, 0.0]  # about 27 s of PTP to the circle's start
+    sim_config = tmp_path / "sim.yaml"
+    sim_config.write_text(f"server:\n  initial_posture: {far}\n", encoding="utf-8")
+    sim = start_simulator_process(
+        "--clock", "realtime", "--arm", "kinematic", "--config", str(sim_config),
+        stderr_path=tmp_path / "sim.log",
+    )  # fmt: skip
+    try:
+        config = write_config(
+            tmp_path, sim.port, robot={"ptp_rel_vel": 0.1}, control={"pace": "realtime"}
+        )
+        daemon = start_daemon(config, tmp_path / "c.log")
+        daemon.request({"cmd": "run", "iterations": 1, "new": True})
+        daemon.wait_for(lambda s: bool(s["progress"]))
+        time.sleep(0.5)
+        daemon.request({"cmd": "stop"})
+        status = daemon.wait_for(lambda s: s["state"] == "fault", timeout=10)
+        assert "start posture" in status["fault"]
+        assert status["iteration"] == 0
+        assert daemon.stop() == 0
+    finally:
+        sim.stop()
