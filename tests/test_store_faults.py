@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mounts import tmpfs
 from test_store import new_run, record
 
 from controller.store import IterationRecord, RecordExistsError, RunStore, StoreError
@@ -246,22 +247,6 @@ def test_an_immutable_iterations_directory_raises_store_error(tmp_path: Path) ->
         assert os.listdir(iterations) == []
     finally:
         subprocess.run(["chattr", "-i", str(iterations)], check=True)
-
-
-@contextmanager
-def tmpfs(path: Path, size: str) -> Iterator[Path]:
-    path.mkdir()
-    done = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-        capture_output=True,
-        check=False,
-    )
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    try:
-        yield path
-    finally:
-        subprocess.run(["umount", "-l", str(path)], check=True)
 
 
 def test_a_full_disk_raises_store_error_and_keeps_every_completed_iteration(
