@@ -56,12 +56,12 @@ def test_every_problem_is_reported_one_per_line(tmp_path: Path) -> None:
 
 def test_asap_pacing_is_refused_against_a_robot_off_loopback(tmp_path: Path) -> None:
     text = "robot:\n  host: 172.31.1.147\ncontrol:\n  pace: asap\n"
-    with pytest.raises(ConfigError, match="asap.*loopback"):
+    with pytest.raises(ConfigError, match=r"asap.*loopback"):
         load_config(write(tmp_path, text))
 
 
 def test_socket_permissions_for_others_are_refused(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="service.socket_mode"):
+    with pytest.raises(ConfigError, match=r"service\.socket_mode"):
         load_config(write(tmp_path, "service:\n  socket_mode: 0o666\n"))
 
 
@@ -82,7 +82,7 @@ def test_overrides_replace_file_values(tmp_path: Path) -> None:
 
 
 def test_home_posture_must_be_seven_finite_angles(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match="robot.home"):
+    with pytest.raises(ConfigError, match=r"robot\.home"):
         load_config(write(tmp_path, "robot:\n  home: [0, 0, 0]\n"))
-    with pytest.raises(ConfigError, match="robot.home"):
+    with pytest.raises(ConfigError, match=r"robot\.home"):
         load_config(write(tmp_path, "robot:\n  home: [0, 0, 0, .nan, 0, 0, 0]\n"))
