@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from conftest import start_simulator_process  # noqa: E402
 from daemon_harness import start_daemon, write_config  # noqa: E402
 
+from controller.cli import FOLLOW_POLL_S  # noqa: E402
 from controller.store import RunStore  # noqa: E402
 
 CIRCLE_SECONDS = 24.0
@@ -33,6 +34,12 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--arm", default="dynamic", choices=("kinematic", "dynamic"))
     parser.add_argument("--telemetry", default="save", choices=("save", "off"))
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=20,
+        help="control.realtime_priority (SCHED_FIFO) as in configs/systemd/config.yaml; 0: none",
+    )
     args = parser.parse_args()
     iterations = max(1, round(args.minutes * 60 / CIRCLE_SECONDS))
     with tempfile.TemporaryDirectory() as folder:
@@ -43,7 +50,11 @@ def main() -> int:
         config = write_config(
             tmp,
             sim.port,
-            control={"pace": "realtime", "reply_timeout_periods": 3},
+            control={
+                "pace": "realtime",
+                "reply_timeout_periods": 3,
+                "realtime_priority": args.priority or None,
+            },
             telemetry={"mode": args.telemetry, "path": str(tmp / "session.rrd")},
             logging={"level": "info", "json_lines": True},
         )
@@ -51,8 +62,11 @@ def main() -> int:
         try:
             started = time.monotonic()
             daemon.request({"cmd": "run", "iterations": iterations, "new": True})
+            # Watched as `kst-ctl run --follow` watches: a status request every 0.25 s.
             daemon.wait_for(
-                lambda s: s["state"] != "running", timeout=iterations * (CIRCLE_SECONDS + 30)
+                lambda s: s["state"] != "running",
+                timeout=iterations * (CIRCLE_SECONDS + 30),
+                interval=FOLLOW_POLL_S,
             )
             wall = time.monotonic() - started
             final = daemon.status()
@@ -62,7 +76,8 @@ def main() -> int:
         run = RunStore(tmp / "state").open_run(final["run_id"])
         p99s, maxima, overruns, ticks = [], [], 0, 0
         print(" k   p50 [ms]  p99 [ms]  max [ms]  overruns")
-        for k in run.completed_iterations():
+        ks = run.completed_iterations()
+        for k in ks:
             timing = run.read_iteration(k).timing
             p99s.append(timing["lateness_p99"])
             maxima.append(timing["lateness_max"])
@@ -78,6 +93,8 @@ def main() -> int:
             f"worst iteration p99 {max(p99s) * 1e3:.3f} ms, max {max(maxima) * 1e3:.3f} ms "
             f"({max(maxima) * 1e3 / period_ms * 100:.1f} % of the period), overruns {overruns}"
         )
+        priorities = {int(run.read_iteration(k).timing.get("fifo_priority", 0)) for k in ks}
+        print(f"SCHED_FIFO priority of the stream: {sorted(priorities)} (0: normal policy)")
     return 0
 
 

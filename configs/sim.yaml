@@ -19,6 +19,8 @@ control:
   reply_timeout_periods: 15 # a servo reply later than 15 periods (0.5 s) aborts the iteration;
                             # lockstep periods are not wall time, a robot config uses 3
   overrun_fraction: 0.1
+  realtime_priority: null  # SCHED_FIFO priority (1-99) of the control thread while it streams;
+                           # null keeps the normal policy (the lab unit uses 20)
 
 session:
   trajectory: circle       # circle | drinking | a trajectory YAML/NPZ file

@@ -88,6 +88,10 @@ class ControlConfig(_Section):
     """Servo reply timeout, in periods."""
     overrun_fraction: float = Field(0.1, gt=0, le=1)
     """A tick later than this share of the period counts as an overrun."""
+    realtime_priority: int | None = Field(None, ge=1, le=99)
+    """SCHED_FIFO priority of the control thread while it streams with ``pace: realtime``
+    (``None``: normal policy); needs ``RLIMIT_RTPRIO`` or ``CAP_SYS_NICE``
+    (controller/realtime.py)."""
 
 
 class SessionConfig(_Section):

@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from controller.config import Config
 from controller.pacing import Pacer
+from controller.realtime import realtime_section
 from controller.safety import (
     GuardPolicy,
     GuardReport,
@@ -178,12 +179,16 @@ class IterationEngine:
             overrun_fraction=self._config.control.overrun_fraction,
         )
         stream = _Stream(y=y, last_measured=q0)
-        try:
-            async with robot.direct_servo_joints() as servo:
-                await self._stream(servo, u_sent, q0, gate, pacer, stream, stop, on_tick)
-        except KstError as exc:
-            if stream.abort is None:
-                stream.abort = IterationAborted(f"robot: {exc}", tick=stream.tick)
+        control = self._config.control
+        # FIFO only on real deadlines: an asap loop rarely sleeps and would hog a core.
+        realtime = control.realtime_priority if control.pace == "realtime" else None
+        with realtime_section(realtime) as priority:
+            try:
+                async with robot.direct_servo_joints() as servo:
+                    await self._stream(servo, u_sent, q0, gate, pacer, stream, stop, on_tick)
+            except KstError as exc:
+                if stream.abort is None:
+                    stream.abort = IterationAborted(f"robot: {exc}", tick=stream.tick)
         if stream.abort is not None:
             raise stream.abort
         stats = pacer.stats()
@@ -195,6 +200,7 @@ class IterationEngine:
             "lateness_max": stats.max,
             "overruns": float(stats.overruns),
             "ticks": float(stats.ticks),
+            "fifo_priority": float(priority),
         }
         return IterationData(u_sent=u_sent, y=y, guard=report, timing=timing)
 

@@ -5,11 +5,15 @@ the first :meth:`Pacer.wait_next`. Work done inside a tick therefore never shift
 ``sleep(period)`` after the work would). A tick more than a whole period late is not followed by a
 burst of catch-up ticks: the pacer re-anchors on the late tick and counts the periods skipped.
 
-Waiting is hybrid: ``asyncio.sleep`` until ``spin`` seconds before the deadline, then yielding
-``asyncio.sleep(0)`` until the deadline. The event loop's timers have millisecond granularity (the
+Waiting is hybrid: ``asyncio.sleep`` until ``spin`` seconds before the deadline, then a busy
+wait on the clock until the deadline. The event loop's timers have millisecond granularity (the
 selector rounds its timeout up to whole ms), so a plain sleep wakes up to ~1 ms late; the short
 spin brings that to tens of microseconds for about ``spin / period`` of one core (see
-``docs/safety-and-data.md`` for the measurement).
+``docs/safety-and-data.md`` for the measurement). The spin does not yield: the last ``spin``
+seconds before a deadline belong to the tick, and whatever else became ready (a ``kst-ctl
+status`` request, which costs the loop about a millisecond) runs after the tick's target is
+sent. An earlier spin that yielded with ``asyncio.sleep(0)`` let such requests land on the
+deadline: status every 0.25 s made 5 % of the ticks 0.5 to 6 ms late.
 
 ``asap`` mode does not wait at all (it still yields to the event loop once per tick); DESIGN 4
 allows it only against a simulator on loopback, which :func:`assert_asap_allowed` checks.
@@ -33,7 +37,7 @@ __all__ = ["DEFAULT_SPIN", "LatenessStats", "PaceMode", "Pacer", "assert_asap_al
 PaceMode = Literal["realtime", "asap"]
 
 DEFAULT_SPIN = 0.002
-"""s before a deadline at which the pacer stops sleeping and starts yielding."""
+"""s before a deadline at which the pacer stops sleeping and starts spinning."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +83,8 @@ class Pacer:
     overrun_fraction : float, in (0, 1]
         A tick later than ``overrun_fraction * period`` counts as an overrun.
     spin : float, [s], >= 0
-        Margin before a deadline spent yielding instead of sleeping; 0 sleeps only.
+        Margin before a deadline spent busy-waiting on ``clock`` instead of sleeping (without
+        yielding to the event loop); 0 sleeps only.
     sleep : async callable
         ``asyncio.sleep`` or an equivalent with the same clock.
     window : int, > 0
@@ -164,8 +169,13 @@ class Pacer:
         return self._record(lateness)
 
     async def _until(self, deadline: float) -> None:
-        while (remaining := deadline - self._clock()) > 0:
-            await self._sleep(remaining - self._spin if remaining > self._spin else 0)
+        while (remaining := deadline - self._clock()) > self._spin:
+            await self._sleep(remaining - self._spin)
+        if self._spin == 0:
+            while (remaining := deadline - self._clock()) > 0:
+                await self._sleep(remaining)
+        while self._clock() < deadline:
+            pass  # the spin: holds the event loop on purpose (module docstring)
 
     def _record(self, lateness: float) -> float:
         self._ticks += 1

@@ -2,10 +2,13 @@
 
 DESIGN section 7. The control loop calls :meth:`Telemetry.tick` once per period; that call only
 copies two 7-vectors into a bounded in-memory queue (a full queue drops the sample and counts it
-in :attr:`Telemetry.drops`), so telemetry never blocks the loop. A background thread wakes every
-``flush_period`` seconds, takes everything queued and sends it to Rerun column-wise
+in :attr:`Telemetry.drops`), so telemetry never blocks the loop. A background thread takes
+everything queued every ``flush_period`` seconds and sends it to Rerun column-wise
 (``send_columns``): one call per entity for the whole batch, which is a whole iteration when the
-loop runs faster than real time.
+loop runs faster than real time. The thread is woken by :meth:`Telemetry.tick`, right after a
+sample, not by a timer of its own: a batch (about 3 ms of Python holding the GIL for 30 ticks)
+then runs in the slack after a sample instead of at the next deadline, where the loop would wait
+for the GIL (up to the 5 ms switch interval; bench/bench_daemon_loop.py, docs/observability.md).
 
 What is logged (entity paths; ``<joint>`` is ``A1`` ... ``A7``):
 
@@ -49,6 +52,7 @@ import os
 import socket
 import subprocess
 import threading
+import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -175,6 +179,8 @@ class Telemetry:
         self._ticks = 0
         self._last_t = 0.0
         self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._next_flush = 0.0
         self._thread: threading.Thread | None = None
         self._recording: rr.RecordingStream | None = None
         self._urdf_joints: list[UrdfJoint | None] = []
@@ -218,6 +224,10 @@ class Telemetry:
         self._ticks = seq + 1
         self._last_t = t
         self._put(queue, ("tick", seq, k, i, t, desired, measured))
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._next_flush = now + self.config.flush_period
+            self._wake.set()
 
     def iteration(self, k: int, metrics: Mapping[str, Sequence[float]]) -> None:
         """Queue the metrics of a finished iteration; never blocks.
@@ -235,6 +245,7 @@ class Telemetry:
             return
         values = {name: np.array(v, dtype=np.float64).ravel() for name, v in metrics.items()}
         self._put(queue, ("iteration", max(self._ticks - 1, 0), self._last_t, k, values))
+        self._wake.set()
 
     def event(self, name: str, /, level: str = "info", **fields: object) -> None:
         """Queue a text event (``safety.abort``, ``run.finished``) for the viewer's log.
@@ -252,6 +263,7 @@ class Telemetry:
         if queue is None:
             return
         self._put(queue, ("event", max(self._ticks - 1, 0), self._last_t, name, level, fields))
+        self._wake.set()
 
     @property
     def drops(self) -> int:
@@ -299,6 +311,8 @@ class Telemetry:
             return
         self._queue = deque()
         self._stop.clear()
+        self._wake.clear()
+        self._next_flush = 0.0
         self._thread = threading.Thread(target=self._run, name="telemetry", daemon=True)
         self._thread.start()
         log.info(
@@ -314,6 +328,7 @@ class Telemetry:
         self._queue = None
         if self._thread is not None:
             self._stop.set()
+            self._wake.set()
             self._thread.join()
             self._thread = None
         if self._recording is not None:
@@ -459,7 +474,11 @@ class Telemetry:
         queue = self._queue
         assert queue is not None
         while True:
-            stopping = self._stop.wait(self.config.flush_period)
+            # Ticks wake the thread every flush_period while samples flow; the timeout only
+            # flushes a queue that went quiet, so it is long enough never to fire mid-stream.
+            self._wake.wait(2.0 * self.config.flush_period)
+            self._wake.clear()
+            stopping = self._stop.is_set()
             batch: list[tuple[Any, ...]] = []
             while queue:
                 batch.append(queue.popleft())

@@ -50,15 +50,20 @@ class DaemonProcess:
         return cli.request(self.socket, message)
 
     def wait_for(
-        self, predicate: Callable[[dict[str, Any]], bool], *, timeout: float = 60.0
+        self,
+        predicate: Callable[[dict[str, Any]], bool],
+        *,
+        timeout: float = 60.0,
+        interval: float = 0.01,
     ) -> dict[str, Any]:
-        """Poll the status until ``predicate`` holds; fail the test after ``timeout`` s."""
+        """Poll the status every ``interval`` s until ``predicate`` holds; fail the test after
+        ``timeout`` s."""
         deadline = time.monotonic() + timeout
         status = self.status()
         while not predicate(status):
             if time.monotonic() > deadline:
                 raise AssertionError(f"timed out waiting; last status {status}\n{self.log()}")
-            time.sleep(0.01)
+            time.sleep(interval)
             status = self.status()
         return status
 

@@ -14,15 +14,25 @@ PERIOD = 0.1
 
 
 class SimulatedTime:
-    """A clock and a sleep on one simulated time line; records every sleep."""
+    """A clock and a sleep on one simulated time line; records every sleep.
 
-    def __init__(self, start: float = 100.0, yield_cost: float = 0.0) -> None:
+    Each reading of the clock costs ``read_cost`` s, so that a busy wait on it ends.
+    """
+
+    def __init__(
+        self, start: float = 100.0, yield_cost: float = 0.0, read_cost: float = 0.0
+    ) -> None:
         self.now = start
         self.yield_cost = yield_cost
+        self.read_cost = read_cost
         self.sleeps: list[float] = []
+        self.reads = 0
 
     def clock(self) -> float:
-        return self.now
+        now = self.now
+        self.now += self.read_cost
+        self.reads += 1
+        return now
 
     async def sleep(self, seconds: float) -> None:
         self.sleeps.append(seconds)
@@ -108,15 +118,25 @@ async def test_stats_percentiles_of_the_lateness() -> None:
     assert (stats.ticks, stats.overruns) == (100, 0)
 
 
-async def test_hybrid_wait_sleeps_to_the_spin_margin_then_yields() -> None:
-    time = SimulatedTime(yield_cost=0.0004)
+async def test_hybrid_wait_sleeps_to_the_spin_margin_then_spins_without_yielding() -> None:
+    time = SimulatedTime(read_cost=0.0001)
     p = pacer(time, spin=0.002)
     await p.wait_next()
     time.work(0.01)
+    reads = time.reads
     lateness = await p.wait_next()
-    assert time.sleeps[0] == pytest.approx(0.088)  # 0.09 left, minus 2 ms of spin
-    assert set(time.sleeps[1:]) == {0}  # then yields only
-    assert 0.0 <= lateness < 0.0004
+    assert time.sleeps == [pytest.approx(0.0879)]  # 0.09 left at the read, minus 2 ms of spin
+    assert time.reads - reads == 22  # 2 reads around the sleep, 19 spinning, 1 for the lateness
+    assert 0.0 <= lateness < 0.0002
+
+
+async def test_a_late_tick_neither_sleeps_nor_spins() -> None:
+    time = SimulatedTime(read_cost=0.0001)
+    p = pacer(time, spin=0.002)
+    await p.wait_next()
+    time.work(0.12)
+    assert await p.wait_next() == pytest.approx(0.0203)  # three clock reads past 0.12
+    assert time.sleeps == []
 
 
 async def test_reset_starts_a_new_grid_and_clears_the_stats() -> None:

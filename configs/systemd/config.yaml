@@ -9,6 +9,7 @@ robot:
 
 control:
   pace: realtime            # a real robot: keep the 30 Hz deadlines
+  realtime_priority: 20     # SCHED_FIFO while streaming; the unit's LimitRTPRIO=20 allows it
 
 service:
   socket: /run/kst-controller/control.sock
