@@ -40,7 +40,6 @@ from numpy.typing import NDArray
 
 from fake_robot.arm import Arm, KinematicArm
 from fake_robot.clock import DEFAULT_PERIOD_S
-from fake_robot.dynamics import PinocchioArm
 from fake_robot.patient import Patient, patient_preset
 from fake_robot.physics_config import PhysicsConfig
 from fake_robot.server import FakeRobotServer
@@ -194,6 +193,9 @@ def build_arm(
     try:
         physics = PhysicsConfig(**config["arm"])
         patient = Patient(patient_config, seed=seed, dt=physics.physics_dt)
+        # Imported here: the dynamic arm loads Pinocchio's model and Numba's machine code.
+        from fake_robot.dynamics import PinocchioArm
+
         arm: Arm = PinocchioArm(model, config=physics, patient=patient)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"arm: {exc}") from exc

@@ -18,6 +18,11 @@
    and held: the servo's gravity feed-forward ``g_hat(q)`` and the patient's force at the
    flange's pose and velocity (with its joint torques ``J^T F``).
 
+Batches under a joint servo or a hold (every step of a DirectServo session) run in the Numba
+kernel of :mod:`fake_robot.compiled`, which does the same per step in one native call per batch;
+other motions (PTP and Cartesian paths, velocity mode), and every step when
+:attr:`PhysicsConfig.compiled` is False, run the Python loop of :meth:`PinocchioArm.run`.
+
 Torque readings:
 
 * :meth:`PinocchioArm.measured_torques` is what the output-side joint torque sensors read: the
@@ -38,8 +43,16 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
+from fake_robot import compiled
 from fake_robot.arm import FixedSetpoint, UnsafeCommandError, check_joint_positions
-from fake_robot.motion import JointPath, SetpointLaw
+from fake_robot.motion import (
+    SHAPING_A,
+    SHAPING_B,
+    HoldPosition,
+    JointPath,
+    ServoTracker,
+    SetpointLaw,
+)
 from fake_robot.patient import Patient
 from fake_robot.physics_config import PhysicsConfig
 from kstpy.models import RobotModel, load_model, pinocchio_model
@@ -48,6 +61,9 @@ __all__ = ["PinocchioArm", "UnstableServoError"]
 
 _STABILITY_MARGIN = 2.0
 """Largest allowed h^2 kp / m + 2 h kd / m per joint: half the semi-implicit Euler bound of 4."""
+
+_KERNEL_BATCH = 1024
+"""Most steps per kernel call (the patient's rows of a batch then span at most two blocks)."""
 
 _STABILITY_POSTURES = 16
 """Random postures (fixed seed) at which the coupled closed loop is checked, besides the homes."""
@@ -214,6 +230,8 @@ class PinocchioArm:
             state_min=state_min.tolist(),
             state_max=state_max.tolist(),
         )
+        self._kernel = self._compiled_parts() if cfg.compiled else None
+        self._kernel_law: tuple[SetpointLaw, compiled.SetpointLaw] | None = None
         self._q[:] = self.model.homes["zero"]
         self._place_patient()
 
@@ -245,8 +263,13 @@ class PinocchioArm:
     ) -> tuple[int, ValueError | None]:
         """Advance up to ``steps`` steps toward ``law.setpoint(q)``; see :meth:`Arm.run`.
 
-        One loop for the whole batch, its buffers bound to locals once.
+        A joint servo or a hold goes to the compiled kernel (module docstring); anything else
+        runs one Python loop for the whole batch, its buffers bound to locals once.
         """
+        if self._kernel is not None and motion is None:
+            spec = self._compiled_law(law)
+            if spec is not None:
+                return self._run_compiled(spec, steps)
         (
             dest_min,
             dest_max,
@@ -317,6 +340,125 @@ class PinocchioArm:
         finally:
             self._session_step = session_step
         return taken, None
+
+    def _compiled_law(self, law: SetpointLaw) -> compiled.SetpointLaw | ValueError | None:
+        """The kernel's form of ``law``; None if it has none; the error of a bad fixed one."""
+        if self._kernel_law is not None and self._kernel_law[0] is law:
+            return self._kernel_law[1]
+        if isinstance(law, ServoTracker):
+            mode = compiled.MODE_SHAPED if law.shaped else compiled.MODE_RAW
+            target, point, gain = law.target, law.point, law.gain
+        elif isinstance(law, HoldPosition | FixedSetpoint):
+            try:
+                fixed = check_joint_positions(law.setpoint(self._q), self.model)
+            except ValueError as error:
+                return error
+            # An own copy: the kernel is compiled for writable arrays, the hold may be read-only.
+            target = point = fixed.copy()
+            mode, gain = compiled.MODE_FIXED, 0.0
+        else:
+            return None
+        step_max = law.step_max if isinstance(law, ServoTracker) else np.zeros(self.model.dof)
+        spec = compiled.SetpointLaw(
+            mode, target, point, gain, -gain * SHAPING_A, -1.0 / SHAPING_B**2, step_max
+        )
+        self._kernel_law = (law, spec)
+        return spec
+
+    def _run_compiled(
+        self, spec: compiled.SetpointLaw | ValueError, steps: int
+    ) -> tuple[int, ValueError | None]:
+        if isinstance(spec, ValueError):
+            return 0, spec
+        assert self._kernel is not None
+        chain, servo, state, scratch = self._kernel
+        done = 0
+        while done < steps:
+            batch = min(steps - done, _KERNEL_BATCH)
+            taken, stop, self._session_step = compiled.run_steps(
+                chain, servo, state, spec, self._patient_terms(batch), scratch,
+                self._session_step, batch,
+            )  # fmt: skip
+            done += taken
+            if stop == compiled.STOP_SETPOINT:
+                q_dest = spec.target if spec.mode == compiled.MODE_FIXED else spec.setpoint
+                try:
+                    check_joint_positions(q_dest.copy(), self.model)
+                except ValueError as error:
+                    return done, error
+                return done, UnsafeCommandError(f"set-point {q_dest!r} leaves the joint range")
+        return done, None
+
+    def _patient_terms(self, steps: int) -> compiled.PatientTerms:
+        """The patient's part of the next ``steps`` steps, for the kernel."""
+        patient, first = self.patient, self._session_step
+        if patient is None:
+            return self._no_patient
+        config = patient.config
+        return compiled.PatientTerms(
+            present=True,
+            series=patient.series_rows(first, first + steps - 1),
+            first_step=first,
+            damping=config.damping_per_stiffness,
+            stiffness=patient.stiffness,
+            spastic=config.spastic_velocity > 0.0,
+            shoulder=patient.shoulder,
+            stretch_at_start=patient.stretch_at_start,
+            velocity=config.spastic_velocity,
+            reflex_damping=config.spastic_damping,
+            reflex_stiffness=config.spastic_stiffness,
+            threshold=config.spastic_threshold,
+            threshold_slope=config.spastic_threshold_slope,
+            catch_force=config.catch_force,
+            catch_duration=config.catch_duration,
+            dt=patient.dt,
+            catch=patient.catch,
+        )
+
+    def _compiled_parts(
+        self,
+    ) -> tuple[compiled.Chain, compiled.Servo, compiled.ArmState, compiled.Scratch]:
+        """The kernel's view of this arm: its chain, servo constants and live arrays."""
+        cfg, model = self.config, self.model
+        chain = compiled.chain_from_pinocchio(self._model, self._servo_model, self._flange_id)
+        servo = compiled.Servo(
+            kp=np.array(self.stiffness),
+            kd=np.array(self.damping),
+            servo_on=1.0 if cfg.servo_enabled else 0.0,
+            tau_max=self._tau_max,
+            viscous=self._viscous,
+            coulomb=self._coulomb,
+            inverse_coulomb_velocity=1.0 / cfg.coulomb_velocity,
+            h=cfg.physics_dt,
+            q_min=np.array(model.position_min, dtype=np.float64),
+            q_max=np.array(model.position_max, dtype=np.float64),
+            v_max=np.array(model.velocity_max, dtype=np.float64),
+            slow_period=cfg.slow_period,
+        )
+        state = compiled.ArmState(
+            q=self._q,
+            dq=self._dq,
+            ddq=self._ddq,
+            feedforward=self._feedforward,
+            tau_motor=self._tau_motor,
+            tau_net=self._tau_net,
+            tau_ext=self._tau_ext,
+            patient_force=self._patient_force,
+            flange_position=np.zeros(3),
+            flange_velocity=self._flange_velocity,
+        )
+        self._no_patient = compiled.PatientTerms(
+            False, np.zeros((1, 3)), 0, 0.0, 0.0, False, np.zeros(3), 0.0, 0.0, 0.0, 0.0, 0.0,
+            0.0, 0.0, 1.0, cfg.physics_dt, np.array([1, -1], dtype=np.int64),
+        )  # fmt: skip
+        scratch = compiled.make_scratch(model.dof)
+        # Load (or compile) the machine code now, not in the first servo sample: ~0.1 s cached.
+        compiled.run_steps(
+            chain, servo, state, compiled.SetpointLaw(
+                compiled.MODE_FIXED, self._q, self._q, 0.0, 0.0, 0.0, np.zeros(model.dof)
+            ), self._no_patient, scratch, 0, 0,
+        )  # fmt: skip
+        return chain, servo, state, scratch
 
     def motor_torques(self) -> NDArray[np.float64]:
         """Motor torque of the last step, after saturation, shape (7,), N m (joint side)."""

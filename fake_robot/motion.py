@@ -194,7 +194,24 @@ class ServoTracker:
         self._gain = min(1.0, dt / horizon_s)
         self._neg_gain_a = -self._gain * SHAPING_A
         self._sp = np.array(q_start, dtype=np.float64)
-        self._step_max = (model.velocity_max * (speed_fraction * dt)).tolist()
+        self.step_max = model.velocity_max * (speed_fraction * dt)
+        """Largest set-point move per step, shape (7,), rad."""
+        self._step_max = self.step_max.tolist()
+
+    @property
+    def shaped(self) -> bool:
+        """Whether the error is step-shaped (KST joint servo) rather than raw."""
+        return self._shaped
+
+    @property
+    def gain(self) -> float:
+        """Share of the way to the destination moved per step, ``dt / horizon``."""
+        return self._gain
+
+    @property
+    def point(self) -> NDArray[np.float64]:
+        """The current set-point, shape (7,), rad: the live array, advanced in place."""
+        return self._sp
 
     def setpoint(self, q_measured: NDArray[np.float64]) -> NDArray[np.float64]:
         """Next set-point, shape (7,), rad."""

@@ -286,13 +286,15 @@ class Patient:
         self._noise_rng = np.random.default_rng(0)
         self._filter_state = np.zeros((2, 3))
         self._envelope_state = np.zeros(2)
-        self._shoulder = np.zeros(3)
-        self._stretch_at_start = 0.0
+        self.shoulder = np.zeros(3)
+        """This session's shoulder position, base frame [m]."""
+        self.stretch_at_start = 0.0
+        """Hand-shoulder distance at the session's start [m]."""
+        self.catch = np.array([1, -1], dtype=np.int64)
+        """State of the spastic catch: armed (1 or 0), start step of the bump (-1: none)."""
         self._constant = np.zeros(3)
         self._series = np.zeros((0, 3))
         self._series_start = 0
-        self._catch_start = -1
-        self._catch_armed = True
         self._draw_variation(walk=False)
         self.place(np.zeros(3))
 
@@ -317,15 +319,14 @@ class Patient:
         config = self.config
         self.rest_position = hand + np.asarray(config.rest_offset) + self._rest_jitter
         self._constant = self.stiffness * self.rest_position
-        self._shoulder = hand + np.asarray(config.shoulder_offset)
-        self._stretch_at_start = float(np.linalg.norm(hand - self._shoulder))
+        self.shoulder = hand + np.asarray(config.shoulder_offset)
+        self.stretch_at_start = float(np.linalg.norm(hand - self.shoulder))
         self._noise_rng = np.random.default_rng(self._noise_seed)
         self._filter_state = np.zeros((2, 3))
         self._envelope_state = np.zeros(2)
         self._series = np.zeros((0, 3))
         self._series_start = 0
-        self._catch_start = -1
-        self._catch_armed = True
+        self.catch[:] = (1, -1)
 
     def force(
         self,
@@ -401,6 +402,29 @@ class Patient:
         self._tremor_phase = float(rng.uniform(0.0, 2.0 * math.pi))
         self._noise_seed = int(rng.integers(2**63))
 
+    def series_rows(self, first: int, last: int) -> NDArray[np.float64]:
+        """The time-dependent force of session steps ``first ... last``, shape (n, 3) [N].
+
+        What :meth:`force` adds to the spring-damper and reflex terms (the ``K rest`` term, the
+        interaction noise and the tremor), for a compiled caller
+        (:func:`fake_robot.compiled.patient_force`). Steps must come in time order, as for
+        :meth:`force`, and ``last - first`` must be below the block length (4096).
+
+        Raises
+        ------
+        ValueError
+            If ``first`` is before the rows already passed, or the range is too long.
+        """
+        if not 0 <= last - first < _BLOCK:
+            raise ValueError(f"patient rows {first} ... {last}: at most {_BLOCK} at once")
+        self._advance(first)
+        start = first - self._series_start
+        if last < self._series_start + len(self._series):
+            return self._series[start : start + last - first + 1]
+        head = self._series[start:]
+        self._advance(last)
+        return np.concatenate([head, self._series[: last - self._series_start + 1]])
+
     def _advance(self, step: int) -> None:
         """Generate blocks of the time-dependent force until one holds ``step``."""
         if step < self._series_start:
@@ -441,7 +465,7 @@ class Patient:
     ) -> None:
         config = self.config
         px, py, pz = position.tolist()
-        sx, sy, sz = self._shoulder.tolist()
+        sx, sy, sz = self.shoulder.tolist()
         ux, uy, uz = px - sx, py - sy, pz - sz
         length = math.sqrt(ux * ux + uy * uy + uz * uz)
         if length == 0.0:
@@ -452,26 +476,26 @@ class Patient:
         magnitude = 0.0
         if stretch_speed > threshold:
             threshold_length = (
-                self._stretch_at_start
+                self.stretch_at_start
                 + config.spastic_threshold
                 - config.spastic_threshold_slope * stretch_speed
             )
             magnitude = config.spastic_damping * (stretch_speed - threshold) + (
                 config.spastic_stiffness * max(0.0, length - threshold_length)
             )
-            if self._catch_armed:
-                self._catch_armed = False
-                self._catch_start = step
+            if self.catch[0]:
+                self.catch[:] = (0, step)
         elif stretch_speed < 0.0:
-            self._catch_armed = True
-        if self._catch_start >= 0:
-            elapsed = (step - self._catch_start) * self.dt
+            self.catch[0] = 1
+        catch_start = int(self.catch[1])
+        if catch_start >= 0:
+            elapsed = (step - catch_start) * self.dt
             if elapsed < config.catch_duration:
                 magnitude += config.catch_force * math.sin(
                     math.pi * elapsed / config.catch_duration
                 )
             else:
-                self._catch_start = -1
+                self.catch[1] = -1
         if magnitude != 0.0:
             scale = magnitude / length
             out[0] -= scale * ux
