@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	# Compile the simulator's Numba kernels once (about 10 s; cached in fake_robot/__pycache__).
+	$(BIN)/python -c "from fake_robot.dynamics import PinocchioArm; PinocchioArm()"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -7,10 +7,14 @@
 2. A 60 s joint servo session on the lockstep clock through kstpy over loopback TCP: the
    simulator runs as a subprocess (``python -m fake_robot --clock lockstep``, uvloop), the client
    starts ``direct_servo_joints()`` and sends 1800 ``jpJP_`` samples of a sine on every joint
-   (1/30 s each, 60 000 physics steps), once on the default event loop and once on uvloop.
-   Prints the wall time and the speed-up over real time.
+   (1/30 s each, 60 000 physics steps), once on the default event loop and once on uvloop,
+   each with the scheduler's placement and with client and simulator pinned to one CPU
+   (``--cpu``): lockstep alternates between the two processes, and on one core a round trip
+   skips the cross-core wake-ups (a socketpair ping-pong here: 13 us on one core, 51 us across
+   two). Prints the wall time and the speed-up over real time.
 
-Run: ``.venv/bin/python bench/bench_fake_robot.py [--seconds 60] [--arms kinematic,dynamic]``.
+Run: ``.venv/bin/python bench/bench_fake_robot.py [--seconds 60] [--arms kinematic,dynamic]
+[--cpu 1]``.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import importlib.util
+import os
 import subprocess
 import sys
 import time
@@ -114,20 +119,29 @@ def main() -> None:
         "kinematic,dynamic" if importlib.util.find_spec("fake_robot.dynamics") else "kinematic"
     )
     parser.add_argument("--arms", default=default_arms)
+    parser.add_argument(
+        "--cpu", type=int, default=max(os.sched_getaffinity(0)), help="CPU of the pinned runs"
+    )
     args = parser.parse_args()
     arms = args.arms.split(",")
     print(f"--- per physics step ({args.steps} steps)")
     bench_steps(arms, args.steps)
     samples = round(args.seconds / PERIOD)
     print(f"--- {args.seconds:.0f} s lockstep servo session, {samples} jpJP_ samples via kstpy/TCP")
+    everywhere = os.sched_getaffinity(0)
     for arm in arms:
-        for loop_name, run in (("asyncio", asyncio.run), ("uvloop", uvloop.run)):
-            with simulator(arm) as port:
-                wall = run(servo_session(port, samples))
-            print(
-                f"{arm:10s} client {loop_name:8s} wall {wall:6.2f} s  "
-                f"{wall / samples * 1e6:7.0f} us/sample  {args.seconds / wall:6.1f}x real time"
-            )
+        for placement, cpus in (("any CPU", everywhere), (f"CPU {args.cpu}", {args.cpu})):
+            for loop_name, run in (("asyncio", asyncio.run), ("uvloop", uvloop.run)):
+                os.sched_setaffinity(0, cpus)  # the simulator inherits it
+                try:
+                    with simulator(arm) as port:
+                        wall = run(servo_session(port, samples))
+                finally:
+                    os.sched_setaffinity(0, everywhere)
+                print(
+                    f"{arm:10s} {placement:8s} client {loop_name:8s} wall {wall:6.2f} s  "
+                    f"{wall / samples * 1e6:7.0f} us/sample  {args.seconds / wall:6.1f}x real time"
+                )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,11 @@ session (60 000 steps of 1 ms) on a moving set-point, in process, no server, in 
   i.e. 100 times faster than real time, patient included);
 * the load average, since other processes on a shared machine inflate the figures.
 
+These arms run the Python step loop (the replay law is not a servo). Then, as the lockstep server
+runs them, a 60 s joint DirectServo session: 1800 samples of 33 steps under
+:class:`fake_robot.motion.ServoTracker`, with the Pinocchio arm's batches in the compiled kernel
+(``fake_robot.compiled``, the default) and on the Python path (``compiled=False``).
+
 It also prints how far the arm's trajectory moves when the slow torques (patient force, gravity
 feed-forward) are held for 4 steps instead of refreshed every step.
 
@@ -30,6 +35,7 @@ from numpy.typing import NDArray
 
 from fake_robot.arm import Arm, KinematicArm
 from fake_robot.dynamics import PinocchioArm
+from fake_robot.motion import ServoTracker
 from fake_robot.patient import PATIENT_PRESETS, Patient, patient_preset
 from fake_robot.physics_config import PhysicsConfig
 from kstpy.models import load_model
@@ -81,6 +87,18 @@ def run(arm: Arm, path: NDArray[np.float64]) -> float:
     return time.perf_counter() - start
 
 
+def servo_session(arm: Arm, path: NDArray[np.float64], samples: int) -> float:
+    """Wall time of ``samples`` 33-step DirectServo samples toward the path's rows [s]."""
+    target = path[0].copy()
+    law = ServoTracker(MODEL, target, arm.q, arm.physics_dt, shaped=True)
+    start = time.perf_counter()
+    for sample in range(samples):
+        target[:] = path[(sample * 33) % len(path)]
+        _, error = arm.run(law, 33)
+        assert error is None, error
+    return time.perf_counter() - start
+
+
 def trajectory(config: PhysicsConfig, path: NDArray[np.float64]) -> NDArray[np.float64]:
     arm = PinocchioArm(config=config, patient=Patient(patient_preset("stroke-spastic"), seed=1))
     arm.reset(path[0])
@@ -115,6 +133,28 @@ def main() -> None:
         print(
             f"{label:44s}{min(batches):8.2f}{np.median(batches):11.2f}"
             f"{session:11.3f}{args.seconds / session:8.0f}"
+        )
+    samples = round(args.seconds * 30)
+    print(f"--- {samples} DirectServo samples of 33 steps; the Pinocchio arm with stroke-mild")
+    print(f"{'arm':44s}{'us/step':>8s}{'us/sample':>11s}{'session s':>11s}{'x real':>8s}")
+    servo_arms: dict[str, Callable[[], Arm]] = {
+        "KinematicArm": KinematicArm,
+        "PinocchioArm, compiled": lambda: PinocchioArm(
+            patient=Patient(patient_preset("stroke-mild"), seed=1)
+        ),
+        "PinocchioArm, Python path": lambda: PinocchioArm(
+            config=PhysicsConfig(compiled=False),
+            patient=Patient(patient_preset("stroke-mild"), seed=1),
+        ),
+    }
+    for label, build in servo_arms.items():
+        arm = build()
+        arm.reset(path[0])
+        arm.start_session()
+        wall = servo_session(arm, path, samples)
+        print(
+            f"{label:44s}{wall / (samples * 33) * 1e6:8.2f}{wall / samples * 1e6:11.1f}"
+            f"{wall:11.3f}{args.seconds / wall:8.0f}"
         )
     held = trajectory(PhysicsConfig(), path[:10000])
     fresh = trajectory(dataclasses.replace(PhysicsConfig(), slow_period=1), path[:10000])
