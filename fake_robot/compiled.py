@@ -11,16 +11,17 @@ Python path does (``fake_robot.dynamics``, items 1 to 6), with the same numbers:
 * forward dynamics is the articulated-body algorithm, gravity compensation the recursive
   Newton-Euler algorithm at rest, the patient's joint torques ``J^T F`` with the flange's linear
   Jacobian (Featherstone, *Rigid Body Dynamics Algorithms*, 2008, tables 7.1 and 5.1), written out
-  for 6-vectors ``(angular, linear)`` in each joint's frame;
+  for 6-vectors ``(angular, linear)``: ABA in base coordinates, gravity in each joint's frame;
 * the patient's force is :meth:`fake_robot.patient.Patient.force` on the pre-drawn series rows.
 
 ``tests/test_compiled_physics.py`` checks each part against Pinocchio (``pin.aba``,
 ``pin.computeGeneralizedGravity``, ``pin.computeFrameJacobian``) and whole servo sessions against
-the Python path. Why: the Python path costs about 10 us per step in interpreter overhead around a
-2.5 us ``pin.aba``, which capped a lockstep session at 60x real time (goal 100x); compiled, a step
-is about 1 us (``bench/bench_fake_robot.py``). ``PhysicsConfig.compiled = False`` keeps the Python
-path. Numba caches the machine code next to this file (``__pycache__``), so only the first
-simulator on a machine pays the compilation (a few seconds).
+the Python path. Why: the Python path costs about 14 us per step, mostly interpreter overhead
+around a 2.5 us ``pin.aba``, which capped a lockstep session at 60x real time (goal 100x);
+compiled, a step is about 2.5 us (``bench/bench_physics.py``; docs/fake-robot-server.md,
+"Compiled physics"). ``PhysicsConfig.compiled = False`` keeps the Python path. Numba caches the
+machine code next to this file (``__pycache__``), so only the first simulator on a machine pays
+the compilation (about 10 s; ``make``'s install step does it).
 """
 
 from __future__ import annotations
@@ -107,7 +108,7 @@ class Scratch(NamedTuple):
     rotation: Array  # (n, 3, 3) joint frames' orientations in the base frame
     ia: Array  # (n, 6, 6) articulated inertias
     vectors: Array  # (n, 6, 6): v, c, pA, U, (D, u), S
-    matrix: Array  # (2, 6, 6) articulated inertia of one link and a product
+    matrix: Array  # (2, 6, 6) temporaries (the flange Jacobian uses their 3x3 corners)
     small: Array  # (4, 6) temporaries
     jacobian: Array  # (3, n) flange linear Jacobian
     frames: Array  # (2, n, 3) joint origins and axes in the base frame
