@@ -171,9 +171,6 @@ class Pacer:
     async def _until(self, deadline: float) -> None:
         while (remaining := deadline - self._clock()) > self._spin:
             await self._sleep(remaining - self._spin)
-        if self._spin == 0:
-            while (remaining := deadline - self._clock()) > 0:
-                await self._sleep(remaining)
         while self._clock() < deadline:
             pass  # the spin: holds the event loop on purpose (module docstring)
 

@@ -375,10 +375,13 @@ class PinocchioArm:
         done = 0
         while done < steps:
             batch = min(steps - done, _KERNEL_BATCH)
+            try:
+                patient = self._patient_terms(batch)
+            except ValueError as error:  # samples out of time order, as on the Python path
+                return done, error
             taken, stop, self._session_step = compiled.run_steps(
-                chain, servo, state, spec, self._patient_terms(batch), scratch,
-                self._session_step, batch,
-            )  # fmt: skip
+                chain, servo, state, spec, patient, scratch, self._session_step, batch
+            )
             done += taken
             if stop == compiled.STOP_SETPOINT:
                 q_dest = spec.target if spec.mode == compiled.MODE_FIXED else spec.setpoint
