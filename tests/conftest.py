@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 
@@ -158,6 +159,18 @@ async def raw_client() -> AsyncIterator[Callable[[int], Awaitable[RawClient]]]:
     yield connect
     for client in clients:
         await client.close()
+
+
+def fifo_allowed(priority: int) -> bool:
+    """Whether this process may run at SCHED_FIFO ``priority`` (root, CAP_SYS_NICE or
+    RLIMIT_RTPRIO); the policy is restored after the probe."""
+    previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError:
+        return False
+    os.sched_setscheduler(0, *previous)
+    return True
 
 
 def start_simulator_process(

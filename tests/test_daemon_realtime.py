@@ -6,28 +6,17 @@ the iteration file and ``status`` report the priority the stream ran at and its 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest
 import yaml
-from conftest import start_simulator_process
+from conftest import fifo_allowed, start_simulator_process
 from daemon_harness import start_daemon, write_config
 
 from controller.store import RunStore
 
 CIRCLE = Path(__file__).resolve().parents[1] / "configs" / "trajectories" / "circle.yaml"
 PERIOD = 1 / 30
-
-
-def _fifo_allowed() -> bool:
-    previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
-    except OSError:
-        return False
-    os.sched_setscheduler(0, *previous)
-    return True
 
 
 def _short_circle(folder: Path) -> Path:
@@ -43,7 +32,7 @@ def _short_circle(folder: Path) -> Path:
     "priority",
     [
         None,
-        pytest.param(5, marks=pytest.mark.skipif(not _fifo_allowed(), reason="no SCHED_FIFO here")),
+        pytest.param(5, marks=pytest.mark.skipif(not fifo_allowed(5), reason="no SCHED_FIFO here")),
     ],
 )
 def test_a_realtime_iteration_records_its_priority_and_lateness(

@@ -8,20 +8,10 @@ import threading
 
 import pytest
 import structlog
+from conftest import fifo_allowed
 
 from controller import realtime
 from controller.realtime import realtime_section
-
-
-def _fifo_allowed() -> bool:
-    """Whether this process may use SCHED_FIFO 1 (root, CAP_SYS_NICE or RLIMIT_RTPRIO)."""
-    previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except OSError:
-        return False
-    os.sched_setscheduler(0, *previous)
-    return True
 
 
 def test_without_a_priority_only_the_collector_pauses() -> None:
@@ -50,7 +40,7 @@ def test_the_section_restores_the_collector_after_an_error() -> None:
     assert gc.isenabled()
 
 
-@pytest.mark.skipif(not _fifo_allowed(), reason="SCHED_FIFO not permitted here")
+@pytest.mark.skipif(not fifo_allowed(7), reason="SCHED_FIFO not permitted here")
 def test_the_calling_thread_streams_at_fifo_and_other_threads_do_not() -> None:
     seen: dict[str, int] = {}
     inside = threading.Event()
