@@ -182,28 +182,20 @@ def check_joint_positions(
     return array
 
 
-KernelRun = Callable[
-    [
-        compiled.Chain,
-        compiled.Servo,
-        compiled.ArmState,
-        compiled.SetpointLaw,
-        compiled.PatientTerms,
-        compiled.Scratch,
-        int,
-        int,
-    ],
-    tuple[int, int, int],
-]
+KernelRun = Callable[[compiled.Kernel, int, int], tuple[int, int, int]]
 """A kernel entry: :func:`fake_robot.compiled.run_steps` or :func:`~.compiled.run_ideal`."""
 
 
 class KernelStepper:
     """Runs an arm's steps in the compiled kernel, in batches, and counts the session's steps.
 
+    The arm's parts live in one :class:`fake_robot.compiled.Kernel`; a law or patient rows
+    that differ from the last call's are handed over first, so a call in a servo session
+    passes the kernel object and two numbers.
+
     Parameters
     ----------
-    kernel : callable
+    run_kernel : callable
         :func:`fake_robot.compiled.run_steps` (dynamic arm) or
         :func:`fake_robot.compiled.run_ideal` (ideal arm).
     model : RobotModel
@@ -216,22 +208,25 @@ class KernelStepper:
 
     def __init__(
         self,
-        kernel: KernelRun,
+        run_kernel: KernelRun,
         model: RobotModel,
         chain: compiled.Chain,
         servo: compiled.Servo,
         state: compiled.ArmState,
         patient: Patient | None,
     ) -> None:
-        self.kernel = kernel
+        self.run_kernel = run_kernel
         self.model = model
-        self.chain, self.servo, self.state = chain, servo, state
         self.patient = patient
-        self.scratch = compiled.make_scratch(model.dof)
         self.session_step = 0
         """Physics steps since the session (repetition) began."""
-        self._no_patient = compiled.no_patient(servo.h)
+        self._law = HoldPosition(state.q).kernel
+        self._terms = compiled.no_patient(servo.h) if patient is None else patient.terms(0, 1)
+        self.kernel = compiled.make_kernel(
+            chain, servo, state, self._law, self._terms, compiled.make_scratch(model.dof)
+        )
         # Load (or compile) the machine code now, not in the first servo sample.
+        compiled.set_patient(self.kernel, self._terms)
         self.run(HoldPosition(state.q), 0)
 
     def step(self, q_dest: NDArray[np.float64]) -> None:
@@ -250,21 +245,21 @@ class KernelStepper:
     def run(self, law: SetpointLaw, steps: int) -> tuple[int, ValueError | None]:
         """Advance up to ``steps`` steps of ``law``; see :meth:`Arm.run`."""
         spec = law.kernel
+        if spec is not self._law:
+            compiled.set_law(self.kernel, spec)
+            self._law = spec
         done = 0
         while True:
             batch = min(steps - done, KERNEL_BATCH)
-            try:
-                patient = (
-                    self._no_patient
-                    if self.patient is None
-                    else self.patient.terms(self.session_step, max(batch, 1))
-                )
-            except ValueError as error:  # samples out of time order
-                return done, error
-            taken, stop, self.session_step = self.kernel(
-                self.chain, self.servo, self.state, spec, patient, self.scratch,
-                self.session_step, batch,
-            )  # fmt: skip
+            if self.patient is not None:
+                try:
+                    terms = self.patient.terms(self.session_step, max(batch, 1))
+                except ValueError as error:  # samples out of time order
+                    return done, error
+                if terms is not self._terms:
+                    compiled.set_patient(self.kernel, terms)
+                    self._terms = terms
+            taken, stop, self.session_step = self.run_kernel(self.kernel, self.session_step, batch)
             done += taken
             if stop == compiled.STOP_SETPOINT:
                 q_dest = spec.target if spec.mode == compiled.MODE_FIXED else spec.setpoint

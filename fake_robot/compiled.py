@@ -32,11 +32,13 @@ step does it).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
-from numba import njit
+from numba import njit, types
+from numba.experimental import structref
+from numba.extending import overload
 from numpy.typing import NDArray
 
 __all__ = [
@@ -50,6 +52,7 @@ __all__ = [
     "STOP_SETPOINT",
     "ArmState",
     "Chain",
+    "Kernel",
     "PatientTerms",
     "Scratch",
     "Servo",
@@ -59,11 +62,14 @@ __all__ = [
     "flange_acceleration",
     "flange_jacobian",
     "gravity_torques",
+    "make_kernel",
     "make_scratch",
     "no_patient",
     "patient_force",
     "run_ideal",
     "run_steps",
+    "set_law",
+    "set_patient",
 ]
 
 MODE_SHAPED = 0
@@ -604,9 +610,9 @@ class PatientTerms(NamedTuple):
     ``stretch_at_start`` [m], ``velocity`` [m/s], ``reflex_damping`` [N s/m],
     ``reflex_stiffness`` [N/m], ``threshold`` [m], ``threshold_slope`` [s], ``catch_force``
     [N], ``catch_duration`` [s], ``dt`` [s]; ``catch`` (2,) int64: armed (0/1) and the start
-    step of the catch (-1: none), updated in place; ``record`` (m, 3) [m/s]: receives the
-    flange velocity the patient last felt, per step of the batch (its next repetition
-    anticipates with it).
+    step of the catch (-1: none), updated in place; ``record`` (r, 3) [m/s]: row ``k``
+    receives the flange velocity the patient last felt at session step ``k`` (``k < r``; its
+    next repetition anticipates with it).
     """
 
     present: bool
@@ -635,6 +641,106 @@ def no_patient(dt: float) -> PatientTerms:
         False, np.zeros((1, 3)), 0, 0.0, 0.0, False, np.zeros(3), 0.0, 0.0, 0.0, 0.0, 0.0,
         0.0, 0.0, 1.0, dt, np.array([1, -1], dtype=np.int64), np.zeros((1, 3)),
     )  # fmt: skip
+
+
+# --- the kernel's state: one object per arm -------------------------------------------------
+
+
+@structref.register
+class KernelType(types.StructRef):  # type: ignore[misc]
+    """Numba's type of a :class:`Kernel`: its six parts, typed by the NamedTuples they hold."""
+
+    def preprocess_fields(self, fields: Any) -> tuple[tuple[str, Any], ...]:
+        unliteral: Any = types.unliteral
+        return tuple((name, unliteral(typ)) for name, typ in fields)
+
+
+class Kernel(structref.StructRefProxy):  # type: ignore[misc]
+    """An arm's whole kernel state in one native object (:func:`make_kernel`).
+
+    It holds a :class:`Chain`, :class:`Servo`, :class:`ArmState`, :class:`SetpointLaw`,
+    :class:`PatientTerms` and :class:`Scratch` by reference to their arrays, so the arm reads
+    and writes those arrays from Python as before, while a kernel call passes one object
+    instead of some 75 arrays (a call costs a few microseconds instead of about 40). Python
+    never reads its fields: it swaps the law (:func:`set_law`) and the patient's rows
+    (:func:`set_patient`) when they change. The fields, as compiled code sees them:
+    """
+
+    chain: Chain
+    servo: Servo
+    state: ArmState
+    law: SetpointLaw
+    patient: PatientTerms
+    scratch: Scratch
+
+
+structref.define_boxing(KernelType, Kernel)  # type: ignore[no-untyped-call]
+
+
+def _new_kernel(
+    chain: Chain,
+    servo: Servo,
+    state: ArmState,
+    law: SetpointLaw,
+    patient: PatientTerms,
+    scratch: Scratch,
+) -> Kernel:
+    """Compiled code only (:func:`make_kernel`)."""
+    raise NotImplementedError
+
+
+@overload(_new_kernel)
+def _new_kernel_typed(
+    chain: Any, servo: Any, state: Any, law: Any, patient: Any, scratch: Any
+) -> Any:
+    kernel_type = KernelType(  # type: ignore[no-untyped-call]
+        [
+            ("chain", chain),
+            ("servo", servo),
+            ("state", state),
+            ("law", law),
+            ("patient", patient),
+            ("scratch", scratch),
+        ]
+    )
+
+    # Numba wants the same annotations on the typing and the implementation function.
+    def build(chain: Any, servo: Any, state: Any, law: Any, patient: Any, scratch: Any) -> Any:
+        kernel: Any = structref.new(kernel_type)  # type: ignore[call-arg]
+        kernel.chain = chain
+        kernel.servo = servo
+        kernel.state = state
+        kernel.law = law
+        kernel.patient = patient
+        kernel.scratch = scratch
+        return kernel
+
+    return build
+
+
+@njit(cache=True)
+def make_kernel(
+    chain: Chain,
+    servo: Servo,
+    state: ArmState,
+    law: SetpointLaw,
+    patient: PatientTerms,
+    scratch: Scratch,
+) -> Kernel:
+    """The :class:`Kernel` of an arm: its parts, their arrays shared, not copied."""
+    return _new_kernel(chain, servo, state, law, patient, scratch)
+
+
+@njit(cache=True)
+def set_law(kernel: Kernel, law: SetpointLaw) -> None:
+    """Make ``law`` the set-point law of the kernel's next steps."""
+    kernel.law = law
+
+
+@njit(cache=True)
+def set_patient(kernel: Kernel, patient: PatientTerms) -> None:
+    """Give the kernel the patient's terms (new rows, a new session's numbers)."""
+    kernel.patient = patient
 
 
 @njit(cache=True)
@@ -827,16 +933,7 @@ def _begin_step(
 
 
 @njit(cache=True)
-def run_steps(
-    chain: Chain,
-    servo: Servo,
-    state: ArmState,
-    law: SetpointLaw,
-    patient: PatientTerms,
-    scratch: Scratch,
-    session_step: int,
-    steps: int,
-) -> tuple[int, int, int]:
+def run_steps(kernel: Kernel, session_step: int, steps: int) -> tuple[int, int, int]:
     """Advance up to ``steps`` physics steps of the dynamic arm; see :meth:`Arm.run`.
 
     Returns
@@ -847,6 +944,8 @@ def run_steps(
         the arm is unchanged; ``STOP_FINISHED`` when a path ended before step ``taken``; the
         session step counter after the batch.
     """
+    chain, servo, state, scratch = kernel.chain, kernel.servo, kernel.state, kernel.scratch
+    law, patient = kernel.law, kernel.patient
     n = state.q.shape[0]
     q, dq, ddq = state.q, state.dq, state.ddq
     q_dest = law.target if law.mode == MODE_FIXED else law.setpoint
@@ -864,8 +963,8 @@ def run_steps(
                 _sample_patient(chain, state, patient, scratch, session_step)
             if servo.elastic:
                 _sample_deflection(chain, servo, state, scratch)
-        if patient.present:
-            row = patient.record[session_step - patient.first_step]
+        if patient.present and session_step < patient.record.shape[0]:
+            row = patient.record[session_step]
             for k in range(3):
                 row[k] = state.flange_velocity[k]
         session_step += 1
@@ -906,16 +1005,7 @@ def run_steps(
 
 
 @njit(cache=True)
-def run_ideal(
-    chain: Chain,
-    servo: Servo,
-    state: ArmState,
-    law: SetpointLaw,
-    patient: PatientTerms,
-    scratch: Scratch,
-    session_step: int,
-    steps: int,
-) -> tuple[int, int, int]:
+def run_ideal(kernel: Kernel, session_step: int, steps: int) -> tuple[int, int, int]:
     """Advance up to ``steps`` steps of the ideal arm (:class:`fake_robot.arm.KinematicArm`).
 
     Each step the arm moves to the set-point, by at most ``v_max h`` per joint; ``dq`` is the
@@ -923,6 +1013,8 @@ def run_ideal(
     is sampled every step at the flange (``state.load_force`` holds the arm's weight). Returns
     as :func:`run_steps`.
     """
+    chain, servo, state, scratch = kernel.chain, kernel.servo, kernel.state, kernel.scratch
+    law, patient = kernel.law, kernel.patient
     n = state.q.shape[0]
     q, dq = state.q, state.dq
     q_dest = law.target if law.mode == MODE_FIXED else law.setpoint

@@ -372,8 +372,8 @@ class Patient:
         """This repetition's spasm onsets, in steps since the session start."""
         self._human_rng = np.random.default_rng([seed, 7])
         self._record = np.zeros((_RECORD_STEPS, 3))
-        self._spare_record = np.zeros((_BLOCK, 3))
         self._recorded = 0
+        self._terms: compiled.PatientTerms | None = None
         self._previous = np.zeros((0, 3))
         self._toward_shoulder = np.zeros(3)
         self._draw_variation(walk=False)
@@ -411,6 +411,7 @@ class Patient:
         self._envelope_state = np.zeros(2)
         self._series = np.zeros((0, 3))
         self._series_start = 0
+        self._terms = None
         self.catch[:] = (1, -1)
 
     def force(
@@ -450,39 +451,43 @@ class Patient:
 
     def terms(self, first: int, count: int) -> compiled.PatientTerms:
         """This session's patient for the compiled force, with the rows of steps ``first`` to
-        ``first + count - 1`` (``count`` >= 1, at most 4096; steps in time order).
+        ``first + count - 1`` (``count`` from 1 to 4096; steps in time order).
+
+        The same object until the session changes or the rows move on (every 4096 steps), so
+        the kernel is handed new terms only then.
 
         Raises
         ------
         ValueError
             If ``first`` is before the rows already passed, or the range is too long.
         """
-        config = self.config
-        if first + count <= _RECORD_STEPS:
-            record = self._record[first : first + count]
-            self._recorded = max(self._recorded, first + count)
-        else:
-            record = self._spare_record[:count]
-        return compiled.PatientTerms(
-            present=True,
-            series=self.series_rows(first, first + count - 1),
-            first_step=first,
-            damping=config.damping_per_stiffness,
-            stiffness=self.stiffness,
-            spastic=config.spastic_velocity > 0.0,
-            shoulder=self.shoulder,
-            stretch_at_start=self.stretch_at_start,
-            velocity=config.spastic_velocity,
-            reflex_damping=config.spastic_damping,
-            reflex_stiffness=config.spastic_stiffness,
-            threshold=config.spastic_threshold,
-            threshold_slope=config.spastic_threshold_slope,
-            catch_force=config.catch_force,
-            catch_duration=config.catch_duration,
-            dt=self.dt,
-            catch=self.catch,
-            record=record,
-        )
+        if not 1 <= count <= _BLOCK:
+            raise ValueError(f"patient rows {first} ... {first + count - 1}: 1 to {_BLOCK}")
+        self._cover(first, first + count - 1)
+        self._recorded = max(self._recorded, min(first + count, _RECORD_STEPS))
+        if self._terms is None:
+            config = self.config
+            self._terms = compiled.PatientTerms(
+                present=True,
+                series=self._series,
+                first_step=self._series_start,
+                damping=config.damping_per_stiffness,
+                stiffness=self.stiffness,
+                spastic=config.spastic_velocity > 0.0,
+                shoulder=self.shoulder,
+                stretch_at_start=self.stretch_at_start,
+                velocity=config.spastic_velocity,
+                reflex_damping=config.spastic_damping,
+                reflex_stiffness=config.spastic_stiffness,
+                threshold=config.spastic_threshold,
+                threshold_slope=config.spastic_threshold_slope,
+                catch_force=config.catch_force,
+                catch_duration=config.catch_duration,
+                dt=self.dt,
+                catch=self.catch,
+                record=self._record,
+            )
+        return self._terms
 
     def wrench(self, t: float, position: ArrayLike, velocity: ArrayLike) -> NDArray[np.float64]:
         """The patient's wrench on the flange at session time ``t`` [s], shape (6,).
@@ -524,39 +529,23 @@ class Patient:
         onsets = human.uniform(0.0, _SPASM_HORIZON_S, count) / self.dt
         self.spasm_starts = np.sort(onsets.astype(np.int64))
 
-    def series_rows(self, first: int, last: int) -> NDArray[np.float64]:
-        """The time-dependent force of session steps ``first ... last``, shape (n, 3) [N].
-
-        What the force adds to the spring-damper and reflex terms (the ``K rest`` term, the
-        interaction noise and the tremor; :func:`fake_robot.compiled.patient_force`). Steps
-        must come in time order, as for :meth:`force`, and ``last - first`` must be below the
-        block length (4096).
-
-        Raises
-        ------
-        ValueError
-            If ``first`` is before the rows already passed, or the range is too long.
-        """
-        if not 0 <= last - first < _BLOCK:
-            raise ValueError(f"patient rows {first} ... {last}: at most {_BLOCK} at once")
-        self._advance(first)
-        start = first - self._series_start
-        if last < self._series_start + len(self._series):
-            return self._series[start : start + last - first + 1]
-        head = self._series[start:]
-        self._advance(last)
-        return np.concatenate([head, self._series[: last - self._series_start + 1]])
-
-    def _advance(self, step: int) -> None:
-        """Generate blocks of the time-dependent force until one holds ``step``."""
-        if step < self._series_start:
+    def _cover(self, first: int, last: int) -> None:
+        """Make the rows of the time-dependent force (the ``K rest`` term, the interaction
+        noise, the tremor, the effort and the spasms: what the force adds to the spring-damper
+        and reflex terms of :func:`fake_robot.compiled.patient_force`) cover session steps
+        ``first ... last`` (``last - first`` below 4096): whole blocks of 4096 steps, generated
+        in time order, the blocks before the one of ``first`` dropped."""
+        if first < self._series_start:
             raise ValueError(
-                f"patient samples must come in time order: step {step} is before "
+                f"patient samples must come in time order: step {first} is before "
                 f"step {self._series_start}"
             )
-        while step >= self._series_start + len(self._series):
-            self._series_start += len(self._series)
-            self._series = self._block(self._series_start)
+        while last >= self._series_start + len(self._series):
+            drop = min((first - self._series_start) // _BLOCK * _BLOCK, len(self._series))
+            block = self._block(self._series_start + len(self._series))
+            self._series = np.concatenate([self._series[drop:], block])
+            self._series_start += drop
+            self._terms = None
 
     def _block(self, start: int) -> NDArray[np.float64]:
         """The time-dependent force of samples ``start .. start + _BLOCK``, shape (_BLOCK, 3)."""
@@ -576,18 +565,20 @@ class Patient:
         tremor = amplitude * np.sin(2.0 * math.pi * self.tremor_frequency * t + self._tremor_phase)
         block = self._constant + (config.interaction_force * self._unit_noise_gain) * interaction
         block += tremor[:, None] * self._tremor_direction
-        steps = start + np.arange(_BLOCK)
-        if self.effort != 0.0 and len(self._previous):
-            # Anticipation: the effort follows last repetition's hand velocity, lead s ahead.
-            ahead = steps + round(config.effort_lead_s / self.dt)
-            velocity = np.zeros((_BLOCK, 3))
-            known = ahead < len(self._previous)
-            velocity[known] = self._previous[ahead[known]]
+        if self.effort != 0.0:
+            # Anticipation: the effort follows last repetition's hand velocity, lead s ahead
+            # (rows past the end of the last repetition get none).
+            ahead = start + round(config.effort_lead_s / self.dt)
+            velocity = self._previous[ahead : ahead + _BLOCK]
             speed = np.linalg.norm(velocity, axis=1, keepdims=True)
-            block += self.effort * velocity / np.maximum(speed, config.effort_speed)
-        if config.spasm_force > 0.0 and len(self.spasm_starts):
-            length = config.spasm_duration / self.dt
-            since = steps[:, None] - self.spasm_starts[None, :]
+            block[: len(velocity)] += (
+                self.effort * velocity / np.maximum(speed, config.effort_speed)
+            )
+        length = config.spasm_duration / self.dt
+        onsets = self.spasm_starts
+        onsets = onsets[(onsets > start - length) & (onsets < start + _BLOCK)]
+        if config.spasm_force > 0.0 and len(onsets):
+            since = (start + np.arange(_BLOCK))[:, None] - onsets[None, :]
             phase = np.where((since >= 0) & (since < length), since / length, -1.0)
             # A burst with a catch: a sharp peak at a tenth of the spasm, then a slower release.
             shape = np.where(

@@ -21,7 +21,10 @@ docs/fake-robot-physics.md, "Realism". Terms:
   effort, fatigue, anticipation and spasms; a level only selects ``patient_strength``.
 
 Randomness comes from ``numpy.random.default_rng`` seeded from the simulator's ``--seed``, one
-generator per term, so that turning a term on or off leaves the others' draws unchanged.
+generator per term, so that turning a term on or off leaves the others' draws unchanged. The
+per-sample terms (delay, encoder noise) are drawn in blocks of :data:`DRAW_BLOCK` samples: the
+same numbers as one draw per sample (a generator's bulk draw is its sequence of single
+draws), at a fraction of the cost.
 """
 
 from __future__ import annotations
@@ -45,6 +48,9 @@ __all__ = [
 ]
 
 Vector7 = tuple[float, float, float, float, float, float, float]
+
+DRAW_BLOCK = 1024
+"""Samples of a per-sample term drawn at once."""
 
 
 class UnknownRealismError(ValueError):
@@ -174,13 +180,18 @@ class TransportModel:
         self.jitter_s = realism.transport_jitter_s
         self._rng = np.random.default_rng([seed, 1])
         self.enabled = self.delay_s > 0.0 or self.jitter_s > 0.0
+        self._jitters: list[float] = []
 
     def next_delay(self) -> float:
         """The next sample's delay [s]: ``delay + Exp(jitter)`` (0 when the term is off)."""
         if not self.enabled:
             return 0.0
-        jitter = self._rng.exponential(self.jitter_s) if self.jitter_s > 0.0 else 0.0
-        return self.delay_s + float(jitter)
+        if self.jitter_s <= 0.0:
+            return self.delay_s
+        if not self._jitters:
+            # reversed, so that pop() hands them out in the generator's order
+            self._jitters = self._rng.exponential(self.jitter_s, DRAW_BLOCK)[::-1].tolist()
+        return self.delay_s + self._jitters.pop()
 
 
 class SensorModel:
@@ -207,13 +218,19 @@ class SensorModel:
         self.ideal = self.resolution == 0.0 and self.noise == 0.0
         """Whether a reading is the position itself (no quantisation, no noise)."""
         self._noise_rng = np.random.default_rng([seed, 2])
+        self._noise_block = np.zeros((0, 7))
+        self._noise_row = 0
         self._scatter_rng = np.random.default_rng([seed, 3])
 
     def read(self, link_positions: NDArray[np.float64]) -> NDArray[np.float64]:
         """One reading of the joint position sensors at ``link_positions`` (7,) rad."""
         reading = np.array(link_positions, dtype=np.float64)
         if self.noise > 0.0:
-            reading += self.noise * self._noise_rng.standard_normal(reading.shape)
+            if self._noise_row == len(self._noise_block):
+                self._noise_block = self._noise_rng.standard_normal((DRAW_BLOCK, 7))
+                self._noise_row = 0
+            reading += self.noise * self._noise_block[self._noise_row]
+            self._noise_row += 1
         if self.resolution > 0.0:
             reading = np.round(reading / self.resolution) * self.resolution
         return reading

@@ -31,6 +31,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
+from operator import le
 from typing import ClassVar
 
 import numpy as np
@@ -247,6 +248,8 @@ class Session:
         self._cartesian_target = np.zeros(7)
         self._cartesian_seed = np.zeros(7)
         self._cartesian_null = np.zeros(7)
+        self._position_min = model.position_min.tolist()
+        self._position_max = model.position_max.tolist()
         self._loop = asyncio.get_running_loop()
 
     # --- I/O -----------------------------------------------------------------------
@@ -438,6 +441,10 @@ class Session:
             self.clock.on_servo_sample()
 
     def _joint_problem(self, q: NDArray[np.float64]) -> str | None:
+        values = q.tolist()
+        # NaN fails both comparisons, +-inf one: the usual case in one pass, in C.
+        if all(map(le, self._position_min, values)) and all(map(le, values, self._position_max)):
+            return None
         reason = _finite_problem(q)
         if reason is not None:
             return reason

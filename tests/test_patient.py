@@ -203,7 +203,7 @@ def _recorded_session(patient: Patient, velocity: NDArray[np.float64], steps: in
     """Feed ``steps`` rows of a constant hand velocity to the recorder, as the kernel does."""
     for first in range(0, steps, 1000):
         terms = patient.terms(first, 1000)
-        terms.record[:] = velocity
+        terms.record[first : first + 1000] = velocity
 
 
 def test_clinic_effort_is_10_to_50_n_per_repetition_and_tires() -> None:
