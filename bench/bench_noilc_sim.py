@@ -3,7 +3,8 @@
 Usage::
 
     .venv/bin/python bench/bench_noilc_sim.py [--tasks circle drinking] [--seeds 7]
-        [--iterations 10] [--work-dir DIR] [--config FILE] [--reuse]
+        [--first-seed 0] [--iterations 10] [--replay R] [--set KEY=VALUE ...]
+        [--work-dir DIR] [--config FILE] [--reuse]
 
 Each run is :func:`experiments.robot_runs.run` of the law ``noilc`` with its default parameters
 and u_1 = y_d (a lockstep simulator subprocess with the dynamic arm and the ``stroke-mild``
@@ -19,6 +20,12 @@ max_ω |1 - G Q L| (:func:`controller.laws.noilc.predicted_growth`) after iterat
 plant identified from the dithered pair (u_2 - u_1, y_2 - y_1), as a daemon that identifies after
 iteration 2 sees it, and the measured growth: exp of the slope of log RMS error per joint over
 iterations 3..K.
+
+The floor (``--replay R``): after the learning iterations the last input is replayed R times
+without learning. What of the replays' error is fresh in every iteration, their spread about their
+own mean (scaled by sqrt(R / (R - 1))), is what no fixed input and so no learning can remove;
+printed per joint as its eq. (46) rate r, the median over the replays, and over seeds.
+``--set KEY=VALUE`` runs the law with a parameter changed (values as in YAML: ``--set r=0.02``).
 """
 
 from __future__ import annotations
@@ -28,7 +35,9 @@ import statistics
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from controller.laws.factory import law_from_config
 from controller.laws.identification import identify_response
 from controller.laws.noilc import DRIFT_TERMS, Noilc, NoilcParams, predicted_growth
 from controller.metrics import iteration_metrics
@@ -37,7 +46,27 @@ from experiments.robot_runs import RunRecord, RunSpec, run
 from experiments.variants import Variant
 
 RATE_BOUND = 0.01
-VARIANT = Variant("noilc", "noilc", {}, "desired", False, "NOILC, default parameters, u_1 = y_d")
+
+
+def variant(settings: list[str]) -> Variant:
+    """The law ``noilc`` with u_1 = y_d and the parameters ``KEY=VALUE`` changed."""
+    params = {}
+    for setting in settings:
+        key, _, value = setting.partition("=")
+        params[key] = yaml.safe_load(value)
+    label = "NOILC, u_1 = y_d, " + (", ".join(settings) or "default parameters")
+    return Variant("noilc", "noilc", params, "desired", False, label)
+
+
+def floor_rates(record: RunRecord) -> np.ndarray:
+    """Per joint, the median over the replays of the eq. (46) rate of their fresh part, (7,)."""
+    replays = record.replay_y
+    fresh = (replays - replays.mean(axis=0)) * np.sqrt(len(replays) / (len(replays) - 1))
+    rates = [
+        iteration_metrics(y_d_plus[1:], record.y_d[1:]).max_error_rate
+        for y_d_plus in record.y_d + fresh
+    ]
+    return np.median(np.array(rates), axis=0)
 
 
 def worst_rates(record: RunRecord) -> list[float]:
@@ -45,9 +74,9 @@ def worst_rates(record: RunRecord) -> list[float]:
     return [float(iteration_metrics(y[1:], record.y_d[1:]).max_error_rate.max()) for y in record.y]
 
 
-def growths(record: RunRecord) -> tuple[float, np.ndarray]:
+def growths(record: RunRecord, params: NoilcParams) -> tuple[float, np.ndarray]:
     """Predicted growth after iteration 2 (worst joint) and measured growth per joint."""
-    law = Noilc(NoilcParams(), 7)
+    law = Noilc(params, 7)
     state = law.initial_state(record.y_d, record.y_d)
     states = [state]
     for u, y in zip(record.u, record.y, strict=True):
@@ -68,24 +97,40 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["circle", "drinking"])
     parser.add_argument("--seeds", type=int, default=7)
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--iterations", type=int, default=10)
+    parser.add_argument("--replay", type=int, default=0, help="replays of the last input (floor)")
+    parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--work-dir", type=Path, default=Path("runs/bench-noilc"))
     parser.add_argument("--config", type=Path, default=SIM_CONFIG)
     parser.add_argument("--reuse", action="store_true", help="read records already written")
     args = parser.parse_args()
+    chosen = variant(args.set)
+    law = law_from_config("noilc", dict(chosen.params), n_joints=7)
+    assert isinstance(law, Noilc)
+    params = law.params
+    if args.replay == 1:
+        parser.error("--replay: the floor needs at least 2 replays")
     for task in args.tasks:
         reached: list[float] = []
         per_k: list[list[float]] = []
-        for seed in range(args.seeds):
+        floors: list[np.ndarray] = []
+        for seed in range(args.first_seed, args.first_seed + args.seeds):
             spec = RunSpec(
-                VARIANT, task, seed, args.iterations, args.work_dir, config_path=args.config
+                chosen,
+                task,
+                seed,
+                args.iterations,
+                args.work_dir,
+                replay_iterations=args.replay,
+                config_path=args.config,
             )
             record = RunRecord.load(spec.path) if args.reuse and spec.path.exists() else run(spec)
             rates = worst_rates(record)
             first = next((k + 1 for k, r in enumerate(rates) if r <= RATE_BOUND), None)
             reached.append(float("inf") if first is None else first)
             per_k.append(rates)
-            predicted, measured = growths(record) if record.completed >= 4 else (np.nan, [])
+            predicted, measured = growths(record, params) if record.completed >= 4 else (np.nan, [])
             print(
                 f"{task} seed {seed}: r <= {RATE_BOUND} at k = {first or '-'}; worst r per k "
                 + " ".join(f"{r:.4f}" for r in rates)
@@ -95,6 +140,9 @@ def main() -> None:
                 f"  predicted growth after k = 2: {predicted:.3f}; measured growth k = 3.."
                 f"{record.completed} per joint: " + " ".join(f"{g:.2f}" for g in measured)
             )
+            if len(record.replay_y) >= 2:
+                floors.append(floor_rates(record))
+                print("  floor r per joint: " + " ".join(f"{f:.4f}" for f in floors[-1]))
         depth = min(len(r) for r in per_k)
         medians = [statistics.median(r[k] for r in per_k) for k in range(depth)]
         print(
@@ -102,6 +150,11 @@ def main() -> None:
             f"(per seed {[int(x) if x != float('inf') else '-' for x in reached]}); median worst "
             "r per k " + " ".join(f"{m:.4f}" for m in medians)
         )
+        if floors:
+            print(
+                f"{task}: median floor r per joint "
+                + " ".join(f"{f:.4f}" for f in np.median(np.array(floors), axis=0))
+            )
 
 
 if __name__ == "__main__":

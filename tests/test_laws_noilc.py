@@ -171,6 +171,21 @@ def test_a_joint_that_does_not_move_in_u1_is_identified_after_iteration_two() ->
     assert errors[3] < 1e-3 * errors[0]
 
 
+@pytest.mark.parametrize(("second_model", "kept"), [("keep", True), ("refit", False)])
+def test_iteration_one_model_is_kept_after_iteration_two_unless_refit(
+    second_model: str, kept: bool
+) -> None:
+    y_d = reference()
+    law = Noilc(replace(FAST, second_model=second_model), N)  # type: ignore[arg-type]
+    start = law.initial_state(y_d, y_d)
+    first = law.update(start, run_plant(plant_firs(), np.asarray(start.u), y_d))
+    second = law.update(first, run_plant(plant_firs(), np.asarray(first.u), y_d))
+    assert np.array_equal(law.model(second), law.model(first)) == kept
+    # either way the model is the plant's response: gain at rest within 1 %
+    assert np.abs(law.model(second).sum(axis=0) / plant_firs().sum(axis=0) - 1.0).max() < 0.01
+    assert law.reidentified == []
+
+
 def test_factorisations_are_made_once_per_model_and_weight_and_reused() -> None:
     law = Noilc(replace(DEFAULT, r_growth=10.0), N)  # r = 0.01, 0.1, then r_max = 1
     learn(law, [plant_firs()] * 3, reference())
@@ -276,6 +291,8 @@ def test_saved_state_resumes_with_its_model_bit_for_bit() -> None:
         ("r_max", 0.001),
         ("dither", -0.001),
         ("first_update", "model"),
+        ("second_model", "pair"),
+        ("first_highpass", 1.0),
     ],
 )
 def test_bad_parameter_names_the_field(field: str, value: object) -> None:

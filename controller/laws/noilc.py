@@ -65,6 +65,7 @@ from controller.laws.banded import (
 )
 from controller.laws.filters import update_filter
 from controller.laws.identification import (
+    ITERATION_HIGHPASS,
     MAX_RESIDUAL,
     MIN_EXCITATION,
     ImpulseResponse,
@@ -83,11 +84,15 @@ from controller.laws.parameters import (
 from controller.laws.state import FloatArray, LawState, frozen_array, readonly
 from controller.safety import GuardPolicy, SafetyLimits, guard_input
 
-Identify = Callable[[FloatArray, FloatArray, int, int], tuple[FloatArray, NDArray[np.bool_]]]
-"""Identification of each column's Markov parameters: ``identify(du, dy, n_taps, drift)``.
+Identify = Callable[
+    [FloatArray, FloatArray, int, int, float | None], tuple[FloatArray, NDArray[np.bool_]]
+]
+"""Identification of each column's Markov parameters: ``identify(du, dy, n_taps, drift, highpass)``.
 
 ``du``, ``dy`` : (T, n) input and output changes (rad), sample t as sent and as measured;
-``n_taps`` : number of Markov parameters; ``drift`` : cosines of a slow drift to fit and leave out.
+``n_taps`` : number of Markov parameters; ``drift`` : cosines of a slow drift to fit and leave out;
+``highpass`` : None, or the cut-off (fraction of Nyquist) above which the fit is made (the band
+below enters with a small weight, :func:`controller.laws.identification.identify_response`).
 Returns ``(g, reliable)``: ``g`` (n_taps, n) with ``dy[t + 1] ≈ sum_i g[i] du[t - i]`` (u(t)
 first shows in y(t+1)), and ``reliable`` (n,) bool, whether the data determined each column (a
 re-identification keeps the old model where they did not).
@@ -98,7 +103,7 @@ DRIFT_TERMS = 12
 
 
 def identify_markov(
-    du: FloatArray, dy: FloatArray, n_taps: int, drift: int
+    du: FloatArray, dy: FloatArray, n_taps: int, drift: int, highpass: float | None = None
 ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The default :data:`Identify`: TC-regularised least squares, :mod:`.identification`.
 
@@ -106,12 +111,13 @@ def identify_markov(
     (``excitation >= MIN_EXCITATION``) and the fit explains the output (``residual <=
     MAX_RESIDUAL``): a smooth Δu leaves the fast response to the estimator's prior.
     """
-    response = identify_response(du, dy, n_taps, drift)
+    response = identify_response(du, dy, n_taps, drift, highpass)
     reliable = (response.excitation >= MIN_EXCITATION) & (response.residual <= MAX_RESIDUAL)
     return response.markov, reliable
 
 
 FirstUpdate = Literal["identify", "p-type"]
+SecondModel = Literal["keep", "refit"]
 
 CACHE_PER_JOINT = 4
 """Factorisations kept per joint (the current model and a few earlier ones)."""
@@ -151,6 +157,12 @@ class NoilcParams:
     first_update : "identify" (iteration 1 → 2 is a norm-optimal step on a model identified from
         iteration 1 itself) or "p-type" (a P-type step ``first_step_gain`` e_1(t+1)).
     first_step_gain : P-type gain of the step of a joint without a model, in (0, 1].
+    first_highpass : cut-off (fraction of Nyquist, in (0, 1)) of the high-pass above which
+        iteration 1 identifies the model (the dither's band; the trajectory's own response,
+        below, enters with a small weight), or None for one band.
+    second_model : "keep" (after iteration 2 the model of iteration 1 stays unless its prediction
+        of Δy_2 degrades, as in later iterations) or "refit" (every joint is identified again
+        from the differences u_2 - u_1, y_2 - y_1).
     min_excitation : RMS input change (rad) below which data do not identify a joint, > 0.
     reidentify_error : relative prediction error of Δy above which a joint is re-identified, > 0.
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
@@ -170,6 +182,8 @@ class NoilcParams:
     dither_seed: int = 0
     first_update: FirstUpdate = "identify"
     first_step_gain: JointValue = 0.5
+    first_highpass: float | None = ITERATION_HIGHPASS
+    second_model: SecondModel = "keep"
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
@@ -190,6 +204,9 @@ class NoilcParams:
         _check_nonnegative("dither", self.dither)
         _check_count("dither_seed", self.dither_seed, 0)
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
+        _check_choice("second_model", self.second_model, ("keep", "refit"))
+        if self.first_highpass is not None:
+            _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
 
 
@@ -351,11 +368,12 @@ class Noilc:
             if p.first_update == "p-type":
                 return h
             du, dy = resting
-            return self._refit(h, du, dy, _rms(du) > p.min_excitation, 0, only_reliable=False)
+            excited = _rms(du) > p.min_excitation
+            return self._refit(h, du, dy, excited, 0, False, p.first_highpass)
         du, dy = u - state.past_inputs[0], y_k - state.y_prev
         weak = _rms(du) <= p.min_excitation  # such joints are fitted from the iteration itself
         rest_du, rest_dy = resting
-        if state.k == 2:  # iteration 1's model was provisional: fit the differences, dithered
+        if state.k == 2 and p.second_model == "refit":  # fit the differences, dithered
             refit = np.ones(self.n_joints, dtype=bool)
             h = self._refit(h, du, dy, refit & ~weak, DRIFT_TERMS, only_reliable=False)
             excited = weak & (_rms(rest_du) > p.min_excitation)
@@ -380,6 +398,7 @@ class Noilc:
         joints: np.ndarray,
         drift: int,
         only_reliable: bool,
+        highpass: float | None = None,
     ) -> FloatArray:
         """``h`` with the columns ``joints`` (bool, (n,)) identified from du, dy.
 
@@ -388,7 +407,7 @@ class Noilc:
         if not joints.any():
             return h
         n_taps = self.params.n_taps
-        fitted, reliable = self.identify(du[:, joints], dy[:, joints], n_taps, drift)
+        fitted, reliable = self.identify(du[:, joints], dy[:, joints], n_taps, drift, highpass)
         markov = np.asarray(fitted, dtype=np.float64)
         if markov.shape != (n_taps, int(joints.sum())) or not np.isfinite(markov).all():
             raise ValueError(f"identify: expected finite Markov parameters of {n_taps} taps")
