@@ -171,8 +171,10 @@ def test_a_joint_that_does_not_move_in_u1_is_identified_after_iteration_two() ->
     assert errors[3] < 1e-3 * errors[0]
 
 
-@pytest.mark.parametrize(("second_model", "kept"), [("keep", True), ("refit", False)])
-def test_iteration_one_model_is_kept_after_iteration_two_unless_refit(
+@pytest.mark.parametrize(
+    ("second_model", "kept"), [("keep", True), ("refit", False), ("highpass", False)]
+)
+def test_the_second_model_is_kept_or_identified_again(
     second_model: str, kept: bool
 ) -> None:
     y_d = reference()

@@ -117,7 +117,7 @@ def identify_markov(
 
 
 FirstUpdate = Literal["identify", "p-type"]
-SecondModel = Literal["keep", "refit"]
+SecondModel = Literal["highpass", "keep", "refit"]
 
 CACHE_PER_JOINT = 4
 """Factorisations kept per joint (the current model and a few earlier ones)."""
@@ -157,12 +157,14 @@ class NoilcParams:
     first_update : "identify" (iteration 1 → 2 is a norm-optimal step on a model identified from
         iteration 1 itself) or "p-type" (a P-type step ``first_step_gain`` e_1(t+1)).
     first_step_gain : P-type gain of the step of a joint without a model, in (0, 1].
-    first_highpass : cut-off (fraction of Nyquist, in (0, 1)) of the high-pass above which
-        iteration 1 identifies the model (the dither's band; the trajectory's own response,
-        below, enters with a small weight), or None for one band.
-    second_model : "keep" (after iteration 2 the model of iteration 1 stays unless its prediction
-        of Δy_2 degrades, as in later iterations) or "refit" (every joint is identified again
-        from the differences u_2 - u_1, y_2 - y_1).
+    first_highpass : None (the first model is fitted over the whole band) or the cut-off
+        (fraction of Nyquist, in (0, 1)) of a high-pass above which it is fitted (the dither's
+        band; the trajectory's own response, below, enters with a small weight).
+    second_model : the model of the updates from iteration 2 on: "highpass" (every joint
+        identified again from iteration 1, above ``ITERATION_HIGHPASS``, where the dither
+        determines it), "keep" (iteration 1's model stays) or "refit" (identified again from the
+        differences u_2 - u_1, y_2 - y_1). From iteration 3 on, each is re-identified where its
+        prediction degrades.
     min_excitation : RMS input change (rad) below which data do not identify a joint, > 0.
     reidentify_error : relative prediction error of Δy above which a joint is re-identified, > 0.
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
@@ -182,8 +184,8 @@ class NoilcParams:
     dither_seed: int = 0
     first_update: FirstUpdate = "identify"
     first_step_gain: JointValue = 0.5
-    first_highpass: float | None = ITERATION_HIGHPASS
-    second_model: SecondModel = "keep"
+    first_highpass: float | None = None
+    second_model: SecondModel = "highpass"
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
@@ -204,7 +206,7 @@ class NoilcParams:
         _check_nonnegative("dither", self.dither)
         _check_count("dither_seed", self.dither_seed, 0)
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
-        _check_choice("second_model", self.second_model, ("keep", "refit"))
+        _check_choice("second_model", self.second_model, ("highpass", "keep", "refit"))
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
@@ -373,6 +375,14 @@ class Noilc:
         du, dy = u - state.past_inputs[0], y_k - state.y_prev
         weak = _rms(du) <= p.min_excitation  # such joints are fitted from the iteration itself
         rest_du, rest_dy = resting
+        if state.k == 2 and p.second_model == "highpass":  # iteration 1 again, the dither's band
+            before_du, before_dy = (
+                state.past_inputs[0] - state.y_prev[0],
+                state.y_prev - state.y_prev[0],
+            )
+            excited = _rms(before_du) > p.min_excitation
+            h = self._refit(h, before_du, before_dy, excited, 0, False, ITERATION_HIGHPASS)
+            return self._refit(h, du, dy, ~np.any(h != 0.0, axis=0) & ~weak, DRIFT_TERMS, False)
         if state.k == 2 and p.second_model == "refit":  # fit the differences, dithered
             refit = np.ones(self.n_joints, dtype=bool)
             h = self._refit(h, du, dy, refit & ~weak, DRIFT_TERMS, only_reliable=False)
