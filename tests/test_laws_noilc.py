@@ -174,9 +174,7 @@ def test_a_joint_that_does_not_move_in_u1_is_identified_after_iteration_two() ->
 @pytest.mark.parametrize(
     ("second_model", "kept"), [("keep", True), ("refit", False), ("highpass", False)]
 )
-def test_the_second_model_is_kept_or_identified_again(
-    second_model: str, kept: bool
-) -> None:
+def test_the_second_model_is_kept_or_identified_again(second_model: str, kept: bool) -> None:
     y_d = reference()
     law = Noilc(replace(FAST, second_model=second_model), N)  # type: ignore[arg-type]
     start = law.initial_state(y_d, y_d)
