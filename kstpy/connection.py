@@ -38,8 +38,12 @@ asyncio exchange usually pays per call:
 * one timer serves every reply deadline (a watchdog re-armed only when a deadline is earlier
   than the one pending), not a timer handle per call;
 * the caller waiting for a reply line resumes inside the read callback that completed it
-  (:class:`ReplyWaiter`), not one loop iteration later through ``call_soon``, which on the
-  default loop costs a second ``select`` call per round trip.
+  (:func:`_resolve`), not one loop iteration later through ``call_soon``, which on the
+  default loop costs a second ``select`` call per round trip;
+* the reply waiter is a plain future, on which the C task implementation takes its fast path
+  (a future subclass costs Python calls per await: on uvloop about as much as the loop itself);
+* a reply that arrives as exactly one line in one read is handed over without splitting, and
+  it releases the slot in the same callback, so a servo step runs no release call.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ import socket
 from collections import deque
 from collections.abc import Callable
 from enum import Enum
-from typing import Self, cast
+from typing import cast
 
 from kstpy.errors import (
     KstConnectError,
@@ -98,69 +102,27 @@ _CLOSED = ConnectionState.CLOSED
 Precondition = Callable[[], None]
 """Called when a call gets the slot, before anything is sent; raising aborts only that call."""
 
-_Resume = tuple[Callable[..., object], contextvars.Context | None]
+_Wake = tuple[Callable[..., object], contextvars.Context]
+"""A done callback as a future keeps it: the function and the context it runs in."""
 
 
-class ReplyWaiter(asyncio.Future[str]):
-    """The future a call awaits its reply line on; its task can resume without a loop turn.
+def _resolve(waiter: asyncio.Future[str], line: str) -> _Wake | None:
+    """Set a reply waiter's result; return the awaiting task's wake-up instead of scheduling it.
 
-    An awaiting task registers its wake-up as the first done callback. :meth:`resolve` sets
-    the result and returns that wake-up instead of scheduling it, so that the protocol can
-    run it right after the read callback has handled every line it received (never while a
-    task runs, never in the middle of a chunk). Every other completion (an error, a
-    cancellation, :meth:`set_result`) schedules it with ``call_soon`` as a future always does.
+    A task awaiting a pending future has registered its wake-up as the future's only done
+    callback. Taken off before the result is set, it is not scheduled with ``call_soon`` (which
+    would resume the task one loop iteration later: on the default loop a second ``select`` and
+    a Python ``Handle`` per round trip); the protocol runs it once the read callback has handled
+    every line it received, never while a task runs. With any other callbacks registered, all
+    are scheduled as usual and ``None`` is returned.
     """
-
-    _resume: _Resume | None = None  # a class default: no Python __init__ on the hot path
-
-    def add_done_callback(
-        self,
-        fn: Callable[[Self], object],
-        *,
-        context: contextvars.Context | None = None,
-    ) -> None:
-        """Keep the first callback of a pending future (the awaiting task's wake-up)."""
-        if self._resume is None and not self.done():
-            self._resume = (fn, context)
-        else:
-            super().add_done_callback(fn, context=context)
-
-    def remove_done_callback(self, fn: Callable[[Self], object]) -> int:
-        """Remove ``fn`` from the callbacks; return how many were removed."""
-        removed = 0
-        if self._resume is not None and self._resume[0] == fn:
-            self._resume = None
-            removed = 1
-        return removed + super().remove_done_callback(fn)
-
-    def resolve(self, line: str) -> _Resume | None:
-        """Set the result; return the kept wake-up for the caller to run, if any."""
-        super().set_result(line)
-        resume, self._resume = self._resume, None
-        return resume
-
-    def set_result(self, result: str) -> None:
-        """Set the result and schedule the callbacks."""
-        super().set_result(result)
-        self._schedule_resume()
-
-    def set_exception(self, exception: type | BaseException) -> None:
-        """Set the exception and schedule the callbacks."""
-        super().set_exception(exception)
-        self._schedule_resume()
-
-    def cancel(self, msg: object = None) -> bool:
-        """Cancel and schedule the callbacks."""
-        if not super().cancel(msg):
-            return False
-        self._schedule_resume()
-        return True
-
-    def _schedule_resume(self) -> None:
-        resume, self._resume = self._resume, None
-        if resume is not None:
-            fn, context = resume
-            self.get_loop().call_soon(fn, self, context=context)
+    callbacks = waiter._callbacks  # None or [] when there are none (C or Python futures)
+    wake = None
+    if callbacks and len(callbacks) == 1:
+        wake = callbacks[0]
+        waiter.remove_done_callback(wake[0])
+    waiter.set_result(line)
+    return wake
 
 
 class Connection(asyncio.BufferedProtocol):
@@ -180,13 +142,15 @@ class Connection(asyncio.BufferedProtocol):
     def __init__(self, loop: asyncio.AbstractEventLoop, max_line: int = MAX_LINE_BYTES) -> None:
         self._loop = loop
         self._splitter = LineSplitter(max_line)
+        self._max_line = max_line
         self._transport: asyncio.Transport | None = None
         self._state = _IDLE
         self._failure: BaseException | None = None
         self._slot_waiters: deque[asyncio.Future[None]] = deque()
         self._lines: deque[str] = deque()
         self._expected = 0
-        self._line_waiter: ReplyWaiter | None = None
+        self._line_waiter: asyncio.Future[str] | None = None
+        self._one_shot = False  # the reply line ends the call: release the slot on arrival
         self._reply_deadline = math.inf
         self._watchdog: asyncio.TimerHandle | None = None
         self._watchdog_when = math.inf
@@ -194,7 +158,8 @@ class Connection(asyncio.BufferedProtocol):
         self._write_paused = False
         self._drain_waiter: asyncio.Future[None] | None = None
         self._closed: asyncio.Future[None] = loop.create_future()
-        self._read_buffer = memoryview(bytearray(READ_BUFFER_BYTES))
+        self._read_bytes = bytearray(READ_BUFFER_BYTES)
+        self._read_buffer = memoryview(self._read_bytes)
 
     # --- state -----------------------------------------------------------------
 
@@ -257,30 +222,35 @@ class Connection(asyncio.BufferedProtocol):
             self._state = _BUSY
         else:
             await self._acquire(deadline)
-        try:
-            if precondition is not None:
-                precondition()
-            # _begin() and _read_line() inlined: this is the servo hot path. Owning the slot
-            # means the connection is open (a failure since would have raised at the await).
-            transport = self._transport
-            assert transport is not None
-            self._inflight = line
-            self._expected = 1
-            transport.write(line)
-            waiter = ReplyWaiter(loop=loop)
-            self._line_waiter = waiter
-            self._reply_deadline = deadline
-            if deadline < self._watchdog_when:
-                self._arm_watchdog(deadline)
+        if precondition is not None:
             try:
-                return await waiter
-            finally:
-                self._line_waiter = None
-        except asyncio.CancelledError:
-            self._cancelled_in_flight()
-            raise
-        finally:
+                precondition()
+            except BaseException:
+                self._release()
+                raise
+        # _begin() and _read_line() inlined: this is the servo hot path. Owning the slot means
+        # the connection is open (a failure since would have raised at the await).
+        transport = self._transport
+        assert transport is not None
+        self._inflight = line
+        self._expected = 1
+        self._one_shot = True  # the read callback releases the slot when the reply arrives
+        try:
+            transport.write(line)
+        except BaseException:  # a transport closing before connection_lost(): nothing sent
             self._release()
+            raise
+        waiter: asyncio.Future[str] = loop.create_future()
+        self._line_waiter = waiter
+        self._reply_deadline = deadline
+        if deadline < self._watchdog_when:
+            self._arm_watchdog(deadline)
+        try:
+            return await waiter
+        except asyncio.CancelledError:
+            if waiter.cancelled():  # the request is on the wire and its reply will come
+                self._cancelled_in_flight()
+            raise
 
     def transaction(self, timeout: float, precondition: Precondition | None = None) -> Transaction:
         """Own the connection for several exchanges, as one atomic sequence.
@@ -407,6 +377,7 @@ class Connection(asyncio.BufferedProtocol):
         if self._state is not _BUSY:
             return
         self._expected = 0
+        self._one_shot = False
         if self._lines:
             self._fail(KstProtocolError(f"unread reply line from the server: {self._lines[0]!r}"))
             return
@@ -439,7 +410,7 @@ class Connection(asyncio.BufferedProtocol):
             raise self._state_error()
         if self._expected <= 0:
             raise KstStateError("no further reply line is expected for this request")
-        waiter = ReplyWaiter(loop=self._loop)
+        waiter: asyncio.Future[str] = self._loop.create_future()
         self._line_waiter = waiter
         self._reply_deadline = deadline
         if deadline < self._watchdog_when:
@@ -447,7 +418,8 @@ class Connection(asyncio.BufferedProtocol):
         try:
             return await waiter
         finally:
-            self._line_waiter = None
+            if self._line_waiter is waiter:
+                self._line_waiter = None
 
     async def _drain(self, deadline: float) -> None:
         waiter: asyncio.Future[None] = self._loop.create_future()
@@ -556,45 +528,72 @@ class Connection(asyncio.BufferedProtocol):
         The call whose reply line arrived resumes here, after every line of the read has been
         taken (a later line of the same read is never taken for its next request's reply).
         """
+        data = self._read_bytes
+        waiter = self._line_waiter
+        if (
+            self._one_shot
+            and waiter is not None
+            and 1 < nbytes <= self._max_line + 1
+            and data.find(10, 0, nbytes) == nbytes - 1
+            and data.find(13, 0, nbytes) < 0
+            and not self._splitter.partial
+            and not waiter.done()
+            and (raw := data[: nbytes - 1]).isascii()
+        ):
+            # The servo hot path: the read is exactly the reply line of a one-line request.
+            # What the general path below does for it, without splitting into a list.
+            self._line_waiter = None
+            wake = _resolve(waiter, raw.decode("ascii"))
+            if self._slot_waiters:
+                self._release()
+            else:
+                self._expected = 0
+                self._one_shot = False
+                self._state = _IDLE
+            if wake is not None:
+                self._wake(waiter, wake)
+            return
         try:
             raw_lines = self._splitter.feed(self._read_buffer[:nbytes].tobytes())
         except KstProtocolError as error:
             self._fail(error)
             return
-        resumed: tuple[ReplyWaiter, _Resume] | None = None
-        for raw in raw_lines:
+        woken: tuple[asyncio.Future[str], _Wake] | None = None
+        for raw_line in raw_lines:
             if self._expected <= 0:
                 self._fail(
-                    KstProtocolError(f"unexpected line from the server: {raw[:80]!r}"),
+                    KstProtocolError(f"unexpected line from the server: {raw_line[:80]!r}"),
                 )
                 break
             try:
-                line = raw.decode("ascii")
+                line = raw_line.decode("ascii")
             except UnicodeDecodeError:
-                self._fail(KstProtocolError(f"non-ASCII bytes from the server: {raw[:80]!r}"))
+                self._fail(KstProtocolError(f"non-ASCII bytes from the server: {raw_line[:80]!r}"))
                 break
             self._expected -= 1
             waiter = self._line_waiter
             if waiter is not None and not waiter.done():
                 self._line_waiter = None
-                resume = waiter.resolve(line)
-                if resume is not None:
-                    resumed = (waiter, resume)
+                wake = _resolve(waiter, line)
+                if wake is not None:
+                    woken = (waiter, wake)
+                if self._one_shot:  # the call is over: free the slot before it resumes
+                    self._release()
             else:
                 self._lines.append(line)
-        if resumed is not None:  # the waiting call resumes now, in this callback
-            waiter, (fn, context) = resumed
-            try:
-                if context is None:
-                    fn(waiter)
-                else:
-                    context.run(fn, waiter)
-            except (SystemExit, KeyboardInterrupt):
-                raise
-            except BaseException as exc:  # as the loop does for a failing callback
-                self._loop.call_exception_handler(
-                    {"message": "resuming a kstpy call failed", "exception": exc, "future": waiter}
-                )
+        if woken is not None:  # the waiting call resumes now, in this callback
+            self._wake(*woken)
+
+    def _wake(self, waiter: asyncio.Future[str], wake: _Wake) -> None:
+        fn, context = wake
+        try:
+            context.run(fn, waiter)
+        except (SystemExit, KeyboardInterrupt):
+            raise
+        except BaseException as exc:  # as the loop does for a failing callback
+            self._loop.call_exception_handler(
+                {"message": "resuming a kstpy call failed", "exception": exc, "future": waiter}
+            )
 
     def eof_received(self) -> bool:
         """The server closed its side: let the transport close."""

@@ -633,6 +633,8 @@ class LineSplitter:
         self._skipping = False
         self.dropped = 0
         """Count of over-long lines dropped so far (``discard_long=True`` only)."""
+        self.partial = False
+        """Whether the bytes fed so far end inside a line (kept, or being dropped)."""
 
     def feed(self, data: bytes) -> list[bytes]:
         """Add received bytes; return the complete, non-blank lines they finish."""
@@ -659,6 +661,7 @@ class LineSplitter:
                 lines.append(bytes(self._buffer))
             self._buffer.clear()
             start = end + 1
+        self.partial = bool(self._buffer) or self._skipping
         return lines
 
     def _append(self, chunk: bytes) -> None:

@@ -196,6 +196,16 @@ async def test_an_over_long_line_fails_the_call(server: ScriptedServer) -> None:
     assert c.state is ConnectionState.FAILED
 
 
+async def test_an_over_long_line_read_whole_with_its_lf_fails_the_call(
+    server: ScriptedServer,
+) -> None:
+    server.responder = answer(b"1" * 5000 + b"\n")
+    c = await _connect(server)
+    with pytest.raises(KstProtocolError, match="longer than 4096"):
+        await c.request(GET, 1.0)
+    assert c.state is ConnectionState.FAILED
+
+
 async def test_a_non_ascii_line_fails_the_call(server: ScriptedServer) -> None:
     server.responder = answer("d\u00f6ne\n".encode())
     c = await _connect(server)

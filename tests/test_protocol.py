@@ -161,6 +161,23 @@ def test_a_line_split_across_chunks_is_joined() -> None:
     assert splitter.feed(b"\n") == [b"0.0_0.3490658503988659_"]
 
 
+def test_partial_tells_whether_the_bytes_so_far_end_inside_a_line() -> None:
+    splitter = LineSplitter(max_line=16, discard_long=True)
+    assert not splitter.partial
+    splitter.feed(b"0.0_0.3")
+    assert splitter.partial
+    splitter.feed(b"4_\r")
+    assert not splitter.partial
+    splitter.feed(b"\ndone\n1.")
+    assert splitter.partial
+    splitter.feed(b"0_\n")
+    assert not splitter.partial
+    splitter.feed(b"x" * 40)  # an over-long line being dropped is still a line in progress
+    assert splitter.partial
+    assert splitter.feed(b"x\ndone\n") == [b"done"]
+    assert not splitter.partial
+
+
 def test_coalesced_lines_are_separated() -> None:
     assert LineSplitter().feed(b"done\ndone\n1.0_2.0_3.0_\n") == [b"done", b"done", b"1.0_2.0_3.0_"]
 
