@@ -43,6 +43,7 @@ from controller.resources import SIM_CONFIG
 from controller.safety import SafetyViolation
 from controller.session import LearningSession
 from controller.simulator import start_simulator
+from controller.stability import Stability
 from controller.trajectories import initial_input, load_trajectory
 from experiments.variants import Variant
 from kstpy.errors import KstError
@@ -69,7 +70,9 @@ REPLY_TIMEOUT_PERIODS = 600
 reply here means a loaded machine, not a fault, and must not end a run. The configuration caps the
 key at 30 periods for a robot (the shipped ``sim.yaml`` has 15, a robot config 3), so the runs set
 it on the loaded configuration (:func:`lockstep_config`), never in a file the daemon reads."""
-RECORD_FORMAT = "robot-run/1"
+RECORD_FORMAT = "robot-run/2"
+"""Format of a record file; ``robot-run/1`` (no prediction) still loads."""
+_OLD_FORMATS = ("robot-run/1",)
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,12 @@ class RunRecord:
     delay_scores : ndarray, shape (MAX_DELAY + 1,) or (0,)
     saturated : ndarray, shape (K,), int
         Samples of each input that the guard changed.
+    predicted_growth : ndarray, shape (K, 7)
+        Per learning iteration k, the daemon's convergence prediction after its update
+        (:attr:`controller.stability.Stability.per_joint`, the frozen law's asymptotic growth of
+        the error per iteration, per joint); NaN before the plant is identified.
+    identified_at : int or None
+        The iteration the plant's response was identified from (None: not identified).
     iterations_planned : int
     aborted : str
         Why the run ended early ("" when it did not).
@@ -159,6 +168,8 @@ class RunRecord:
     delay_confidence: float
     delay_scores: FloatArray
     saturated: NDArray[np.int64]
+    predicted_growth: FloatArray
+    identified_at: int | None
     iterations_planned: int
     aborted: str = ""
     wall_time_s: float = 0.0
@@ -189,6 +200,8 @@ class RunRecord:
                 delay_confidence=np.array(self.delay_confidence),
                 delay_scores=self.delay_scores,
                 saturated=self.saturated,
+                predicted_growth=self.predicted_growth,
+                identified_at=np.array(-1 if self.identified_at is None else self.identified_at),
                 iterations_planned=np.array(self.iterations_planned),
                 aborted=np.array(self.aborted),
                 wall_time_s=np.array(self.wall_time_s),
@@ -205,9 +218,16 @@ class RunRecord:
             If the file is not a run record.
         """
         with np.load(path, allow_pickle=False) as data:
-            if "format" not in data or str(data["format"]) != RECORD_FORMAT:
+            if "format" not in data or str(data["format"]) not in (RECORD_FORMAT, *_OLD_FORMATS):
                 raise ValueError(f"{path}: not a {RECORD_FORMAT} record")
             delay = int(data["delay"])
+            completed, joints = data["y"].shape[0], data["y_d"].shape[1]
+            predicted = (
+                data["predicted_growth"]
+                if "predicted_growth" in data
+                else np.full((completed, joints), np.nan)
+            )
+            identified_at = int(data["identified_at"]) if "identified_at" in data else -1
             return cls(
                 variant=str(data["variant"]),
                 trajectory=str(data["trajectory"]),
@@ -222,6 +242,8 @@ class RunRecord:
                 delay_confidence=float(data["delay_confidence"]),
                 delay_scores=data["delay_scores"],
                 saturated=data["saturated"],
+                predicted_growth=predicted,
+                identified_at=None if identified_at < 0 else identified_at,
                 iterations_planned=int(data["iterations_planned"]),
                 aborted=str(data["aborted"]),
                 wall_time_s=float(data["wall_time_s"]),
@@ -286,11 +308,13 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
     inputs: list[FloatArray] = []
     outputs: list[FloatArray] = []
     saturated: list[int] = []
+    predicted: list[FloatArray] = []
     replay: list[FloatArray] = []
     delay = None
     confidence = float("nan")
     scores = np.zeros(0)
     aborted = ""
+    identified_at: int | None = None
     robot = await kstpy.connect(
         config.robot.host,
         port=config.robot.port,
@@ -304,6 +328,8 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
             inputs.append(step.data.u_sent)
             outputs.append(step.data.y)
             saturated.append(step.data.guard.samples_saturated)
+            predicted.append(_per_joint(step.stability, y_d.shape[1]))
+            identified_at = step.stability.identified_at
             state = step.state
             if k == 1 and variant.identify_shift:
                 estimate = identify_delay(step.data.u_sent, step.data.y, MAX_DELAY)
@@ -334,6 +360,15 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
         delay_confidence=confidence,
         delay_scores=np.asarray(scores, dtype=np.float64),
         saturated=np.array(saturated, dtype=np.int64),
+        predicted_growth=np.array(predicted) if predicted else np.zeros((0, y_d.shape[1])),
+        identified_at=identified_at,
         iterations_planned=spec.iterations,
         aborted=aborted,
     )
+
+
+def _per_joint(stability: Stability, joints: int) -> FloatArray:
+    """The prediction's growth per joint, shape (joints,); NaN where it is not known."""
+    if len(stability.per_joint) != joints:
+        return np.full(joints, np.nan)
+    return np.array(stability.per_joint, dtype=np.float64)
