@@ -88,8 +88,9 @@ def _specs(args: argparse.Namespace, variants: Mapping[str, Variant]) -> list[Ru
         for variant in variants.values()
         for seed in range(args.seeds)
     ]
-    # the longer trajectory first, so the two workers finish together
-    return sorted(specs, key=lambda s: s.trajectory != "circle")
+    # seed by seed, so that a run cut short holds every variant and task at its first seeds;
+    # within a seed the longer trajectory first, so that parallel workers finish together
+    return sorted(specs, key=lambda s: (s.seed, s.trajectory != "circle"))
 
 
 def _recorded(spec: RunSpec) -> bool:
