@@ -43,15 +43,6 @@ COLOURS = {
     "noilc": "tab:green",
     "mfailc_paper_gain_posture": "tab:cyan",
     "uchailc_paper_posture": "tab:orange",
-    "mfailc_hou_posture": "tab:blue",
-    "mfailc_matched": "tab:cyan",
-    "uchailc_improved": "tab:orange",
-    "mfailc_matched_improved": "tab:green",
-    "uchailc_improved_no_compensation": "tab:purple",
-    "uchailc_no_compensation": "tab:pink",
-    "uchailc_first_order": "tab:brown",
-    "uchailc_improved_filtered": "tab:olive",
-    "uchailc_improved_small_d": "tab:gray",
 }
 
 

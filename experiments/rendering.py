@@ -13,18 +13,31 @@ from numpy.typing import NDArray
 from experiments.robot_runs import RunRecord
 from experiments.statistics import (
     ABS_BOUND_DEG,
+    COMPARISON_ITERATIONS,
     GROWTH_WINDOWS,
     RATE_BOUND,
+    LawSummary,
+    SeedResult,
     Summaries,
+    comparison_first_sample,
+    median_iteration,
     run_metrics,
 )
 from experiments.variants import Variant
 
-__all__ = ["DOCUMENT_FORMAT", "JSON_DIGITS", "TABLE_ITERATIONS", "document", "markdown", "to_json"]
+__all__ = [
+    "DOCUMENT_FORMAT",
+    "JSON_DIGITS",
+    "TABLE_ITERATIONS",
+    "comparison_markdown",
+    "document",
+    "markdown",
+    "to_json",
+]
 
 FloatArray = NDArray[np.float64]
 
-DOCUMENT_FORMAT = "robot-tables/1"
+DOCUMENT_FORMAT = "robot-tables/2"
 JSON_DIGITS = 6
 """Significant digits of the floats in the JSON document."""
 TABLE_ITERATIONS = (5, 10, 20, 30, 40)
@@ -50,6 +63,108 @@ def _growth_cell(growth: FloatArray | None) -> str:
         return "-"
     worst = int(np.argmax(growth))
     return f"{growth[worst]:.3f} (A{worst + 1})"
+
+
+def _pair(value: tuple[float, int] | None) -> str:
+    return "-" if value is None else f"{value[0]:.3f} (A{value[1]})"
+
+
+def _median_pair(values: Sequence[tuple[float, int] | None]) -> str:
+    """Median over seeds of a worst-joint growth, its range and the joints, or '-'."""
+    known = [v for v in values if v is not None]
+    if not known:
+        return "-"
+    growths = [v[0] for v in known]
+    joints = ", ".join(f"A{j}" for j in sorted({v[1] for v in known}))
+    spread = f"{min(growths):.3f}-{max(growths):.3f}, " if len(known) > 1 else ""
+    missing = f", {len(values) - len(known)} seed(s) -" if len(known) < len(values) else ""
+    return f"{float(np.median(growths)):.3f} ({spread}{joints}{missing})"
+
+
+def _per_seed_k(values: Sequence[int | None]) -> str:
+    return ", ".join("-" if v is None else str(v) for v in values)
+
+
+def _stopped(results: Sequence[SeedResult]) -> str:
+    """When the daemon's predictor would have stopped the seeds' runs, and when r doubled."""
+    stops = [r.stopped_at for r in results]
+    if all(v is None for v in stops):
+        return "never"
+    doubled = [r.doubled_at for r in results]
+    return f"after k = {_per_seed_k(stops)}; r > 2x best at k = {_per_seed_k(doubled)}"
+
+
+def comparison_markdown(summaries: Summaries, variants: Mapping[str, Variant]) -> str:
+    """The comparison: per task, one row per variant with the worst joint's median r at
+    :data:`COMPARISON_ITERATIONS`, the first k with r <= 0.01 per seed, the daemon's predicted
+    growth and the measured growth; then the same per seed."""
+    windows = [f"{first}-{last}" for first, last in GROWTH_WINDOWS]
+    lines: list[str] = []
+    for trajectory, by_variant in summaries.items():
+        completed = min(s.completed for s in by_variant.values())
+        shown = [k for k in COMPARISON_ITERATIONS if k <= completed]
+        samples = "t >= 1" if comparison_first_sample(trajectory) else "all samples"
+        lines += [
+            f"#### {trajectory}: worst joint's r (eq. (46), {samples}), median over seeds",
+            "",
+            "| law | "
+            + " | ".join(f"k = {k}" for k in shown)
+            + f" | first k with r <= {RATE_BOUND:g}: median (per seed) | predicted growth after "
+            "identification | predicted at the end | "
+            + " | ".join(f"measured k = {w}" for w in windows)
+            + " | the daemon would stop it |",
+            "|---|" + "---|" * (len(shown) + 4 + len(windows)),
+        ]
+        for name, s in by_variant.items():
+            rates = [f"{s.median_worst_rate[k - 1]:.4f}" for k in shown]
+            firsts = [r.first_to_rate for r in s.per_seed]
+            median_first = median_iteration(firsts)
+            lines.append(
+                f"| `{name}` | "
+                + " | ".join(rates)
+                + f" | {_reach(firsts, median_first)} | "
+                + _median_pair([r.predicted_first for r in s.per_seed])
+                + " | "
+                + _median_pair([r.predicted_last for r in s.per_seed])
+                + " | "
+                + " | ".join(_median_pair([r.measured[w] for r in s.per_seed]) for w in windows)
+                + f" | {_stopped(s.per_seed)} |"
+            )
+        lines.append("")
+    lines += _per_seed_markdown(summaries, variants, windows)
+    return "\n".join(lines) + "\n"
+
+
+def _per_seed_markdown(
+    summaries: Summaries, variants: Mapping[str, Variant], windows: Sequence[str]
+) -> list[str]:
+    lines = [
+        "#### Per seed",
+        "",
+        "| task | law | seed | first k with r <= 0.01 | best r (k) | r > 2x best at k "
+        "| identified at | predicted after identification | predicted at the end | "
+        + " | ".join(f"measured k = {w}" for w in windows)
+        + " | stop after k |",
+        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows) + "---|",
+    ]
+    for trajectory, by_variant in summaries.items():
+        for name in variants:
+            s: LawSummary | None = by_variant.get(name)
+            if s is None:
+                continue
+            for r in s.per_seed:
+                lines.append(
+                    f"| {trajectory} | `{name}` | {r.seed} | "
+                    f"{'-' if r.first_to_rate is None else r.first_to_rate} | "
+                    f"{r.best_rate:.4f} ({r.best_at}) | "
+                    f"{'-' if r.doubled_at is None else r.doubled_at} | "
+                    f"{'-' if r.identified_at is None else r.identified_at} | "
+                    f"{_pair(r.predicted_first)} | {_pair(r.predicted_last)} | "
+                    + " | ".join(_pair(r.measured[w]) for w in windows)
+                    + f" | {'-' if r.stopped_at is None else r.stopped_at} |"
+                )
+    lines.append("")
+    return lines
 
 
 def markdown(
@@ -165,12 +280,15 @@ def document(
                 "completed": record.completed,
                 "aborted": record.aborted,
                 "shift": record.shift,
-                "delay": None if record.delay is None else record.delay,
-                "delay_confidence": None if record.delay is None else record.delay_confidence,
                 "saturated_samples": record.saturated.tolist(),
                 "wall_time_s": record.wall_time_s,
                 "max_error_rate": metrics.max_error_rate.tolist(),
                 "max_abs_error_rad": metrics.max_abs_error_rad.tolist(),
+                "identified_at": record.identified_at,
+                "predicted_growth": [
+                    None if not np.isfinite(row).any() else row.tolist()
+                    for row in record.predicted_growth
+                ],
             }
         )
     shown = _table_iterations(summaries)
@@ -195,12 +313,16 @@ def document(
                     "median": s.median_to_rate_from_1,
                 },
                 "shifts": s.shifts,
-                "delays": s.delays,
                 "saturated_samples": s.saturated,
                 "aborted": s.aborted,
                 "floor_rate": floats(s.floor_rate),
                 "floor_abs_rad": floats(s.floor_abs_rad),
                 "measured_growth": {w: floats(g) for w, g in s.growth.items()},
+                "comparison": {
+                    "first_sample": comparison_first_sample(trajectory),
+                    "median_worst_rate_per_iteration": floats(s.median_worst_rate),
+                    "per_seed": [r.to_dict() for r in s.per_seed],
+                },
             }
     return {
         "format": DOCUMENT_FORMAT,

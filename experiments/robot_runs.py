@@ -14,10 +14,12 @@ order. Every run starts a fresh simulator with the run's seed, so iteration k of
 meets the same patient session k: differences between variants at one seed are the laws', not
 the draws'.
 
-Shift identification (``identify_shift``). The first iteration runs u_1; the delay is then
-identified from its recorded input and output with :func:`controller.laws.identify_delay`, and
-the law is made with ``shift`` = the identified delay before its first update. The first
-iteration's input does not depend on the law, so nothing is lost by deciding after it.
+Convergence prediction. The session identifies the plant from its first moving iteration (which
+carries the session's identification dither) and predicts the law's growth after every update,
+as the daemon does (:mod:`controller.stability`); the record keeps that prediction per
+iteration. A run does not stop on it: the runs are the reproduction experiments that
+``safety.allow_predicted_divergence`` is for, and the tables say where the daemon would have
+stopped.
 
 Replay (``replay_iterations``). After the learning iterations, the input the law holds is sent
 that many more times without learning, each time meeting a new patient session. The spread of
@@ -36,9 +38,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 import kstpy
-from controller.config import N_JOINTS, Config, load_config
+from controller.config import Config, load_config
 from controller.engine import IterationAborted
-from controller.laws import identify_delay, law_from_config
 from controller.resources import SIM_CONFIG
 from controller.safety import SafetyViolation
 from controller.session import LearningSession
@@ -50,7 +51,6 @@ from kstpy.errors import KstError
 from kstpy.models import load_model
 
 __all__ = [
-    "MAX_DELAY",
     "SIM_CONFIG",
     "RunRecord",
     "RunSpec",
@@ -60,8 +60,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-MAX_DELAY = 5
-"""Largest delay [samples] the identification considers."""
 STARTUP_TIMEOUT_S = 300.0
 """Longest wait for the simulator's listening line [s]; its start takes over a minute on a loaded
 machine."""
@@ -136,11 +134,6 @@ class RunRecord:
         The replayed input (the input the law held after the last learning iteration).
     shift : int
         Learning shift the law used, samples.
-    delay : int or None
-        Identified delay (None when not identified).
-    delay_confidence : float
-        Its confidence (NaN when not identified).
-    delay_scores : ndarray, shape (MAX_DELAY + 1,) or (0,)
     saturated : ndarray, shape (K,), int
         Samples of each input that the guard changed.
     predicted_growth : ndarray, shape (K, 7)
@@ -164,9 +157,6 @@ class RunRecord:
     replay_y: FloatArray
     replay_u: FloatArray
     shift: int
-    delay: int | None
-    delay_confidence: float
-    delay_scores: FloatArray
     saturated: NDArray[np.int64]
     predicted_growth: FloatArray
     identified_at: int | None
@@ -196,9 +186,6 @@ class RunRecord:
                 replay_y=self.replay_y,
                 replay_u=self.replay_u,
                 shift=np.array(self.shift),
-                delay=np.array(-1 if self.delay is None else self.delay),
-                delay_confidence=np.array(self.delay_confidence),
-                delay_scores=self.delay_scores,
                 saturated=self.saturated,
                 predicted_growth=self.predicted_growth,
                 identified_at=np.array(-1 if self.identified_at is None else self.identified_at),
@@ -220,7 +207,6 @@ class RunRecord:
         with np.load(path, allow_pickle=False) as data:
             if "format" not in data or str(data["format"]) not in (RECORD_FORMAT, *_OLD_FORMATS):
                 raise ValueError(f"{path}: not a {RECORD_FORMAT} record")
-            delay = int(data["delay"])
             completed, joints = data["y"].shape[0], data["y_d"].shape[1]
             predicted = (
                 data["predicted_growth"]
@@ -238,9 +224,6 @@ class RunRecord:
                 replay_y=data["replay_y"],
                 replay_u=data["replay_u"],
                 shift=int(data["shift"]),
-                delay=None if delay < 0 else delay,
-                delay_confidence=float(data["delay_confidence"]),
-                delay_scores=data["delay_scores"],
                 saturated=data["saturated"],
                 predicted_growth=predicted,
                 identified_at=None if identified_at < 0 else identified_at,
@@ -310,9 +293,6 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
     saturated: list[int] = []
     predicted: list[FloatArray] = []
     replay: list[FloatArray] = []
-    delay = None
-    confidence = float("nan")
-    scores = np.zeros(0)
     aborted = ""
     identified_at: int | None = None
     robot = await kstpy.connect(
@@ -323,7 +303,7 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
         settle_time=0.0,
     )
     try:
-        for k in range(1, spec.iterations + 1):
+        for _ in range(spec.iterations):
             step = await session.step(robot, state, stop=stop)
             inputs.append(step.data.u_sent)
             outputs.append(step.data.y)
@@ -331,13 +311,6 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
             predicted.append(_per_joint(step.stability, y_d.shape[1]))
             identified_at = step.stability.identified_at
             state = step.state
-            if k == 1 and variant.identify_shift:
-                estimate = identify_delay(step.data.u_sent, step.data.y, MAX_DELAY)
-                delay, confidence, scores = estimate.delay, estimate.confidence, estimate.scores
-                params["shift"] = estimate.delay
-                session.law = law_from_config(variant.law, params, n_joints=N_JOINTS)
-                # iteration 1's input does not depend on the law: learn from it with the new one
-                state = session.update(session.initial_state(u1), step.data)
         for _ in range(spec.replay_iterations):
             step = await session.step(robot, state, stop=stop, learn=False)
             replay.append(step.data.y)
@@ -356,9 +329,6 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
         replay_y=np.array(replay) if replay else np.zeros(shape),
         replay_u=np.array(state.u),
         shift=int(params.get("shift", 0)),
-        delay=delay,
-        delay_confidence=confidence,
-        delay_scores=np.asarray(scores, dtype=np.float64),
         saturated=np.array(saturated, dtype=np.int64),
         predicted_growth=np.array(predicted) if predicted else np.zeros((0, y_d.shape[1])),
         identified_at=identified_at,

@@ -41,7 +41,7 @@ import numpy as np
 from controller.config import load_config
 from controller.metrics import iteration_metrics
 from experiments.provenance import git_commit
-from experiments.rendering import document, markdown, to_json
+from experiments.rendering import comparison_markdown, document, markdown, to_json
 from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, run
 from experiments.statistics import Summaries, summarise, worst_floors
 from experiments.variants import (
@@ -132,11 +132,7 @@ def _run_all(specs: Sequence[RunSpec], workers: int, reuse: bool) -> None:
                 else "no iteration"
             )
             note = f", ABORTED {record.aborted}" if record.aborted else ""
-            shift = f", shift {record.shift}" + (
-                f" (identified, confidence {record.delay_confidence:.2f})"
-                if record.delay is not None
-                else ""
-            )
+            shift = f", shift {record.shift}"
             print(
                 f"[{done}/{len(specs)}] {spec.trajectory} {spec.variant.name} seed {spec.seed}: "
                 f"{worst}{shift}{note}; {record.wall_time_s:.0f} s "
@@ -243,6 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             name: summarise(
                 [r for r in records if r.trajectory == trajectory and r.variant == name],
                 rate_floor,
+                config.safety.predicted_growth_margin,
             )
             for name in variants
         }
@@ -265,7 +262,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "run_cpu_s": round(sum(r.wall_time_s for r in records), 1),
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tables.md").write_text(markdown(summaries, variants, seeds, rate_floor, PATIENT))
+    (args.out / "tables.md").write_text(
+        comparison_markdown(summaries, variants)
+        + "\n"
+        + markdown(summaries, variants, seeds, rate_floor, PATIENT)
+    )
     doc = document(records, summaries, variants, settings, rate_floor)
     (args.out / "tables.json").write_text(to_json(doc))
     print((args.out / "tables.md").read_text())

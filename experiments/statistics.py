@@ -24,26 +24,35 @@ from experiments.robot_runs import RunRecord
 
 __all__ = [
     "ABS_BOUND_DEG",
+    "COMPARISON_ITERATIONS",
     "GROWTH_WINDOWS",
     "RATE_BOUND",
     "LawSummary",
     "RunMetrics",
+    "SeedResult",
     "Summaries",
+    "comparison_first_sample",
     "error_norms",
     "first_iteration",
     "median_iteration",
     "replay_floor",
     "run_growth",
     "run_metrics",
+    "seed_result",
     "summarise",
     "worst_floors",
 ]
 
 FloatArray = NDArray[np.float64]
 
-GROWTH_WINDOWS = ((3, 12), (12, 20))
-"""Iterations (1-based, inclusive) over which the per-iteration growth of the error is measured:
-early, while the error is far above the noise floor, and late, where a growing mode dominates."""
+GROWTH_WINDOWS = ((2, 12), (12, 25))
+"""Iterations (1-based, inclusive) over which the per-iteration growth of the error is measured.
+Early: from the first iteration after the identification (iteration 1 for every law with
+u_1 = y_d) while a converging law's error is far above the noise floor; late: once a growing
+mode dominates a diverging law and before the guard's rate limit bounds it (a converging law
+sits on its floor there, growth about 1)."""
+COMPARISON_ITERATIONS = (1, 3, 5, 8, 12, 20, 40)
+"""Iterations whose median worst-joint rate the comparison table shows."""
 RATE_BOUND = 0.01
 """Every joint's eq. (46) rate at or under this counts as reached."""
 ABS_BOUND_DEG = 0.5
@@ -126,6 +135,118 @@ def run_growth(record: RunRecord, window: tuple[int, int]) -> FloatArray | None:
     return measured_growth(error_norms(record), first - 1, last - 1)
 
 
+@dataclass(frozen=True)
+class SeedResult:
+    """What one run (one seed) of a variant shows, for the comparison table.
+
+    All rates are the worst joint's eq. (46) rate over the samples from
+    :func:`comparison_first_sample` on.
+
+    Attributes
+    ----------
+    seed : int
+    completed : int, learning iterations completed.
+    first_to_rate : int or None
+        First iteration with every joint's r <= :data:`RATE_BOUND`.
+    best_rate : float, and best_at : int
+        The lowest worst-joint r of the run and its iteration.
+    doubled_at : int or None
+        First iteration whose worst-joint r exceeds twice the best of the iterations before it.
+    identified_at : int or None
+        The iteration the daemon's predictor identified the plant from.
+    predicted_first, predicted_last : (float, int) or None
+        The predictor's worst-joint growth and its joint (1-based) after the first update it
+        predicted for (just after the identification) and after the last iteration.
+    stopped_at : int or None
+        The iteration after which the daemon would have stopped the run: the first whose
+        predicted growth exceeds 1 + the configuration's ``safety.predicted_growth_margin``
+        (the experiments run past it, as ``safety.allow_predicted_divergence`` does).
+    measured : dict
+        ``"first-last"`` of :data:`GROWTH_WINDOWS` -> (float, int) or None: the worst joint's
+        measured growth (:func:`run_growth`) and the joint (1-based).
+    """
+
+    seed: int
+    completed: int
+    first_to_rate: int | None
+    best_rate: float
+    best_at: int
+    doubled_at: int | None
+    identified_at: int | None
+    predicted_first: tuple[float, int] | None
+    predicted_last: tuple[float, int] | None
+    stopped_at: int | None
+    measured: dict[str, tuple[float, int] | None]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain types, for the JSON document."""
+
+        def pair(value: tuple[float, int] | None) -> dict[str, float | int] | None:
+            return None if value is None else {"growth": value[0], "joint": value[1]}
+
+        return {
+            "seed": self.seed,
+            "completed": self.completed,
+            "first_to_rate": self.first_to_rate,
+            "best_rate": self.best_rate,
+            "best_at": self.best_at,
+            "doubled_at": self.doubled_at,
+            "identified_at": self.identified_at,
+            "predicted_first": pair(self.predicted_first),
+            "predicted_last": pair(self.predicted_last),
+            "stopped_at": self.stopped_at,
+            "measured_growth": {w: pair(g) for w, g in self.measured.items()},
+        }
+
+
+def comparison_first_sample(trajectory: str) -> int:
+    """First sample the comparison's rates use: 1 on the drinking task, where y(0) (the start
+    posture, set by the PTP, which no input changes) dominates every law's error; else 0."""
+    return 1 if trajectory == "drinking" else 0
+
+
+def _worst(values: FloatArray) -> tuple[float, int] | None:
+    """The largest finite value and its 1-based index, or None when none is finite."""
+    finite = np.where(np.isfinite(values), values, -np.inf)
+    worst = int(np.argmax(finite))
+    return (float(values[worst]), worst + 1) if np.isfinite(values[worst]) else None
+
+
+def seed_result(record: RunRecord, rate_floor: float, margin: float) -> SeedResult:
+    """The comparison's figures of one run (see :class:`SeedResult`).
+
+    Parameters
+    ----------
+    record : RunRecord
+    rate_floor : float, rad, the floor of eq. (46)'s denominator.
+    margin : float, the daemon's ``safety.predicted_growth_margin``.
+    """
+    first_sample = comparison_first_sample(record.trajectory)
+    worst = run_metrics(record, rate_floor, first_sample).max_error_rate.max(axis=1)
+    best_before = np.minimum.accumulate(worst)
+    doubled = np.flatnonzero(worst[1:] > 2.0 * best_before[:-1])
+    predicted = record.predicted_growth
+    known = [k for k in range(predicted.shape[0]) if np.isfinite(predicted[k]).any()]
+    stopped = [k + 1 for k in known if float(np.nanmax(predicted[k])) > 1.0 + margin]
+    measured = {}
+    for first, last in GROWTH_WINDOWS:
+        growth = run_growth(record, (first, last))
+        measured[f"{first}-{last}"] = None if growth is None else _worst(growth)
+    return SeedResult(
+        seed=record.seed,
+        completed=record.completed,
+        first_to_rate=first_iteration(worst <= RATE_BOUND),
+        best_rate=float(worst.min()) if worst.size else float("nan"),
+        best_at=int(np.argmin(worst)) + 1 if worst.size else 0,
+        doubled_at=int(doubled[0]) + 2 if doubled.size else None,
+        identified_at=record.identified_at,
+        predicted_first=_worst(predicted[known[0]]) if known else None,
+        predicted_last=_worst(predicted[known[-1]]) if known else None,
+        stopped_at=stopped[0] if stopped else None,
+        measured=measured,
+    )
+
+
 def first_iteration(reached: NDArray[np.bool_]) -> int | None:
     """First iteration (1-based) where ``reached`` is true, or None."""
     hits = np.flatnonzero(reached)
@@ -160,13 +281,15 @@ class LawSummary:
     to_rate_from_1 : list of (int or None), as ``to_rate`` over t >= 1 only.
     median_to_rate_from_1 : float or None, their median.
     shifts : list of int, per seed.
-    delays : list of (dict or None), per seed: identified delay, confidence and scores.
     saturated : list of int, per seed: samples the guard changed, over all iterations.
     aborted : list of str, per seed ("" when the run completed).
     growth : dict, "first-last" of :data:`GROWTH_WINDOWS` -> ndarray (7,) or None, the median over
         seeds of :func:`run_growth` (None when a seed did not reach the window's end).
     floor_rate, floor_abs_rad : ndarray (7,) or None, median over seeds and replays of the
         fixed-input floor (:func:`replay_floor`), when this variant was replayed.
+    per_seed : list of SeedResult, the comparison's figures of every seed.
+    median_worst_rate : ndarray, shape (K,), median over seeds of the worst joint's rate over
+        the samples from :func:`comparison_first_sample` on.
     """
 
     seeds: list[int]
@@ -181,16 +304,18 @@ class LawSummary:
     to_rate_from_1: list[int | None]
     median_to_rate_from_1: float | None
     shifts: list[int]
-    delays: list[dict[str, Any] | None]
     saturated: list[int]
     aborted: list[str]
     floor_rate: FloatArray | None
     floor_abs_rad: FloatArray | None
     growth: dict[str, FloatArray | None]
+    per_seed: list[SeedResult]
+    median_worst_rate: FloatArray
 
 
-def summarise(records: Sequence[RunRecord], rate_floor: float) -> LawSummary:
-    """Summarise the runs of one variant on one trajectory (one record per seed)."""
+def summarise(records: Sequence[RunRecord], rate_floor: float, margin: float = 0.05) -> LawSummary:
+    """Summarise the runs of one variant on one trajectory (one record per seed); ``margin`` is
+    the daemon's ``safety.predicted_growth_margin`` (:func:`seed_result`)."""
     ordered = sorted(records, key=lambda r: r.seed)
     metrics = [run_metrics(r, rate_floor) for r in ordered]
     completed = min(r.completed for r in ordered)
@@ -215,16 +340,6 @@ def summarise(records: Sequence[RunRecord], rate_floor: float) -> LawSummary:
         to_rate_from_1=to_rate_from_1,
         median_to_rate_from_1=median_iteration(to_rate_from_1),
         shifts=[r.shift for r in ordered],
-        delays=[
-            None
-            if r.delay is None
-            else {
-                "delay": r.delay,
-                "confidence": r.delay_confidence,
-                "scores": r.delay_scores.tolist(),
-            }
-            for r in ordered
-        ],
         saturated=[int(r.saturated.sum()) for r in ordered],
         aborted=[r.aborted for r in ordered],
         floor_rate=np.median(np.concatenate([f.max_error_rate for f in floors]), axis=0)
@@ -237,6 +352,18 @@ def summarise(records: Sequence[RunRecord], rate_floor: float) -> LawSummary:
             f"{first}-{last}": _median_growth(ordered, (first, last))
             for first, last in GROWTH_WINDOWS
         },
+        per_seed=[seed_result(r, rate_floor, margin) for r in ordered],
+        median_worst_rate=np.median(
+            np.stack(
+                [
+                    run_metrics(r, rate_floor, comparison_first_sample(r.trajectory))
+                    .max_error_rate[:completed]
+                    .max(axis=1)
+                    for r in ordered
+                ]
+            ),
+            axis=0,
+        ),
     )
 
 

@@ -129,7 +129,7 @@ def cells(
             swept = dict(zip(names, values, strict=True))
             params = {**base.get(law, {}), **swept}
             label = ", ".join(f"{k} {v}" for k, v in swept.items()) or "base parameters"
-            variant = Variant(f"{law}-{index}", law, params, initial_input, False, label)
+            variant = Variant(f"{law}-{index}", law, params, initial_input, label)
             result.append(SweepCell(variant, swept))
     return result
 

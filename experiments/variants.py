@@ -1,10 +1,10 @@
 """The law variants the robot experiments compare: a catalogue of named laws with parameters.
 
-A variant is a law with its parameters by configuration key, the first input u_1 and whether the
-learning shift is identified from iteration 1. Every law of the registry is a variant of its own
-name, run as configured (:func:`law_variants`), so a law added to the registry joins the
-comparison (:func:`default_variants`) without an edit here; :data:`VARIANTS` adds the paper's
-settings, MFAILC at the gain the paper's Table I implies, and ablations.
+A variant is a law with its parameters by configuration key and the first input u_1. Every law
+of the registry is a variant of its own name, run as configured (:func:`law_variants`), so a law
+added to the registry joins the comparison (:func:`default_variants`) without an edit here;
+:data:`VARIANTS` adds MFAILC at the gain the paper's Table I implies and the paper's own
+setting.
 """
 
 from __future__ import annotations
@@ -30,20 +30,18 @@ __all__ = [
 
 @dataclass(frozen=True)
 class Variant:
-    """A learning law with its parameters, first input and shift rule.
+    """A learning law with its parameters and first input.
 
     Attributes
     ----------
     name : str
-        Key in tables, files and figures (``uchailc``, ``mfailc_matched_improved``, ...).
-    law : {"uchailc", "mfailc"}
+        Key in tables, files and figures (``uchailc``, ``mfailc_paper_gain``, ...).
+    law : str
+        A law of the registry (:data:`controller.laws.LAW_NAMES`).
     params : mapping
-        Law parameters by configuration key (:func:`controller.laws.law_from_config`); the shift
-        is set here unless ``identify_shift``.
+        Law parameters by configuration key (:func:`controller.laws.law_from_config`).
     initial_input : {"posture", "desired"}
         u_1: the paper's constant posture of the task, or the desired trajectory.
-    identify_shift : bool
-        Identify the delay on iteration 1 and use it as the law's shift.
     label : str
         One line for tables and legends.
     """
@@ -52,7 +50,6 @@ class Variant:
     law: str
     params: Mapping[str, Any]
     initial_input: str
-    identify_shift: bool
     label: str
 
     def to_dict(self) -> dict[str, Any]:
@@ -61,7 +58,6 @@ class Variant:
             "law": self.law,
             "params": {key: _plain(value) for key, value in self.params.items()},
             "initial_input": self.initial_input,
-            "identify_shift": self.identify_shift,
             "label": self.label,
         }
 
@@ -85,21 +81,11 @@ _MFAILC_HOU: dict[str, Any] = {
     if key in ("eta", "mu", "rho", "lam", "phi1")
 }
 """MFAILC with Hou-style steps (the defaults of MfailcParams): η 1, μ 1, ρ 0.6, λ 0.01, φ̂1 1."""
-_MFAILC_MATCHED: dict[str, Any] = {
-    "eta": _UCHAILC_PAPER["beta2"],
-    "mu": _UCHAILC_PAPER["delta2"],
-    "rho": _UCHAILC_PAPER["beta4"],
-    "lam": _UCHAILC_PAPER["delta4"],
-    "phi1": _MFAILC_HOU["phi1"],
-}
-"""MFAILC at UCHAILC's step sizes: η = β2, μ = δ2, ρ = β4, λ = δ4."""
 PAPER_GAIN_PHI1 = round(
     implied_phi1(paper_contraction(), rho=_MFAILC_HOU["rho"], lam=_MFAILC_HOU["lam"]), 2
 )
 """φ̂1 at which MFAILC with Hou-style steps learns as fast as the paper's Table I decays (7.35)."""
-_MFAILC_PAPER_GAIN: dict[str, Any] = {**_MFAILC_HOU, "phi1": PAPER_GAIN_PHI1}
-
-_IMPROVED = "u_1 = y_d, identified shift"
+_MFAILC_PAPER_GAIN: dict[str, Any] = {**_MFAILC_HOU, "phi1": PAPER_GAIN_PHI1, "shift": 0}
 
 VARIANTS: dict[str, Variant] = {
     variant.name: variant
@@ -107,104 +93,32 @@ VARIANTS: dict[str, Variant] = {
         Variant(
             "mfailc_paper_gain",
             "mfailc",
-            {**_MFAILC_PAPER_GAIN, "shift": 0},
+            _MFAILC_PAPER_GAIN,
             "desired",
-            False,
             f"MFAILC, Hou-style steps at the gain Table I implies (phi1 {PAPER_GAIN_PHI1:g}), "
             "u_1 = y_d",
         ),
         Variant(
             "mfailc_paper_gain_posture",
             "mfailc",
-            {**_MFAILC_PAPER_GAIN, "shift": 0},
+            _MFAILC_PAPER_GAIN,
             "posture",
-            False,
             f"MFAILC, Hou-style steps at the gain Table I implies (phi1 {PAPER_GAIN_PHI1:g}), "
             "the paper's u_1 (Table I)",
         ),
         Variant(
             "uchailc_paper_posture",
-            "uchailc",
+            "uchailc-paper",
             {**_UCHAILC_PAPER, "shift": 0},
             "posture",
-            False,
-            "UCHAILC, the paper's parameters and u_1",
-        ),
-        Variant(
-            "mfailc_hou_posture",
-            "mfailc",
-            {**_MFAILC_HOU, "shift": 0},
-            "posture",
-            False,
-            "MFAILC, Hou-style steps (eta 1, mu 1, rho 0.6, lambda 0.01, phi1 1), the paper's u_1",
-        ),
-        Variant(
-            "mfailc_matched",
-            "mfailc",
-            {**_MFAILC_MATCHED, "shift": 0},
-            "posture",
-            False,
-            "MFAILC at UCHAILC's steps (eta 0.6, mu 0.02, rho 0.9, lambda 0.01), the paper's u_1",
-        ),
-        Variant(
-            "uchailc_improved",
-            "uchailc",
-            dict(_UCHAILC_PAPER),
-            "desired",
-            True,
-            f"UCHAILC, the paper's parameters, {_IMPROVED}",
-        ),
-        Variant(
-            "mfailc_matched_improved",
-            "mfailc",
-            dict(_MFAILC_MATCHED),
-            "desired",
-            True,
-            f"MFAILC at UCHAILC's steps, {_IMPROVED}",
-        ),
-        Variant(
-            "uchailc_improved_no_compensation",
-            "uchailc",
-            {**_UCHAILC_PAPER, "compensation": False},
-            "desired",
-            True,
-            f"UCHAILC without (12), (16), (18), (19), {_IMPROVED}",
-        ),
-        Variant(
-            "uchailc_no_compensation",
-            "uchailc",
-            {**_UCHAILC_PAPER, "compensation": False, "shift": 0},
-            "posture",
-            False,
-            "UCHAILC without (12), (16), (18), (19), the paper's u_1",
-        ),
-        Variant(
-            "uchailc_first_order",
-            "uchailc",
-            {**_UCHAILC_PAPER, "alpha": [1.0], "mu": [1.0], "shift": 0},
-            "posture",
-            False,
-            "UCHAILC without the high-order terms (alpha = mu = 1), the paper's u_1",
-        ),
-        Variant(
-            "uchailc_improved_filtered",
-            "uchailc",
-            {**_UCHAILC_PAPER, "filter_cutoff": 0.2},
-            "desired",
-            True,
-            f"UCHAILC, update filter at 0.2 Nyquist, {_IMPROVED}",
-        ),
-        Variant(
-            "uchailc_improved_small_d",
-            "uchailc",
-            {**_UCHAILC_PAPER, "d_bar": 0.002},
-            "desired",
-            True,
-            f"UCHAILC, reset (19) at 2 d_bar = 4 mrad, {_IMPROVED}",
+            "UCHAILC, the paper's parameters and its constant u_1",
         ),
     )
 }
-"""The fixed variants by name: the paper's settings, the paper-implied gain, and ablations."""
+"""The variants beyond the registry's laws: MFAILC at the gain the paper's Table I implies (the
+comparison, and Table I with the paper's u_1), and the paper's UCHAILC with its own u_1 (the
+paper's setting exactly; ``uchailc-paper`` runs the same law from u_1 = y_d). Ablations of a
+law's parameters are sweeps (``kst-experiments sweep --grid``)."""
 
 
 def law_variants(laws: Mapping[str, Mapping[str, Any]]) -> dict[str, Variant]:
@@ -225,7 +139,6 @@ def law_variants(laws: Mapping[str, Mapping[str, Any]]) -> dict[str, Variant]:
             name,
             dict(laws.get(name, {})),
             "desired",
-            False,
             f"{name} as configured, u_1 = y_d",
         )
         for name in LAW_NAMES

@@ -1,9 +1,10 @@
 """`kst-experiments tables` (experiments.robot_tables) on a tiny run through the real stack.
 
 One module-wide run: seed 0, 3 iterations of the first 60 samples of both trajectories, the
-paper's UCHAILC, the registry's MFAILC as configured (2 replays) and MFAILC with an identified
-shift, each on its own lockstep simulator subprocess over TCP. The tests check that what it
-writes is what the recorded arrays say.
+paper's UCHAILC with its u_1, the registry's MFAILC as configured (2 replays) and MFAILC at the
+paper-implied gain, each on its own lockstep simulator subprocess over TCP. The tests check that
+what it writes is what the recorded arrays say, and that the predicted growth recorded is the
+daemon's (the session's) prediction.
 """
 
 from __future__ import annotations
@@ -16,14 +17,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.laws import identify_delay
 from controller.laws.identification import binary_dither
 from controller.metrics import iteration_metrics
 from experiments import robot_tables
-from experiments.robot_runs import MAX_DELAY, RunRecord
+from experiments.robot_runs import RunRecord
+from experiments.statistics import run_growth
 from experiments.variants import REPLAY_VARIANT
 
-VARIANTS = ("uchailc_paper_posture", "mfailc", "mfailc_matched_improved")
+VARIANTS = ("uchailc_paper_posture", "mfailc", "mfailc_paper_gain")
 # the fixture's real runs take minutes on a loaded machine (simulator start-up, lockstep physics)
 pytestmark = pytest.mark.timeout(1800)
 ITERATIONS = 3
@@ -146,7 +147,7 @@ def test_floor_is_the_replays_spread_about_their_mean(experiment: dict[str, Any]
 
 def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
     doc = experiment["json"]
-    assert doc["format"] == "robot-tables/1"
+    assert doc["format"] == "robot-tables/2"
     assert set(doc) == {
         "format",
         "settings",
@@ -180,7 +181,6 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
         "law",
         "params",
         "initial_input",
-        "identify_shift",
         "label",
     }
     assert set(doc["runs"][0]) == {
@@ -190,12 +190,12 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
         "completed",
         "aborted",
         "shift",
-        "delay",
-        "delay_confidence",
         "saturated_samples",
         "wall_time_s",
         "max_error_rate",
         "max_abs_error_rad",
+        "identified_at",
+        "predicted_growth",
     }
     assert set(doc["tables"]) == {"circle", "drinking"}
     assert set(doc["tables"]["circle"]["uchailc_paper_posture"]) == {
@@ -210,27 +210,76 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
         "median_rate_from_t1_per_iteration",
         "iterations_to_rate_from_t1",
         "shifts",
-        "delays",
         "saturated_samples",
         "aborted",
         "floor_rate",
         "floor_abs_rad",
         "measured_growth",
+        "comparison",
     }
     rates = doc["tables"]["circle"]["uchailc_paper_posture"]["median_rate_per_iteration"]
     assert np.shape(rates) == (ITERATIONS, 7)
 
 
-def test_improved_shift_is_identified_from_the_first_iteration(
+def test_the_recorded_prediction_is_the_sessions_and_the_tables_read_it(
     experiment: dict[str, Any],
 ) -> None:
+    tables = experiment["json"]["tables"]
     for trajectory in ("circle", "drinking"):
-        record = _record(experiment["work"], trajectory, "mfailc_matched_improved")
-        estimate = identify_delay(record.u[0], record.y[0], MAX_DELAY)
-        assert record.delay == estimate.delay
-        assert record.shift == estimate.delay
-        assert record.delay_confidence == estimate.confidence
-        assert _record(experiment["work"], trajectory, "uchailc_paper_posture").shift == 0
+        for variant in VARIANTS:
+            record = _record(experiment["work"], trajectory, variant)
+            seed = tables[trajectory][variant]["comparison"]["per_seed"][0]
+            assert record.predicted_growth.shape == (ITERATIONS, 7)
+            if variant == "uchailc_paper_posture":
+                # the paper's constant u_1 does not move: no identification from iteration 1 (and
+                # on these 60 samples the learned u_2 moves too little for one)
+                assert record.identified_at != 1
+                if record.identified_at is None:
+                    assert np.isnan(record.predicted_growth).all()
+                    assert seed["predicted_first"] is None
+                    assert seed["stopped_at"] is None
+                    continue
+            expected_at = record.identified_at
+            if variant != "uchailc_paper_posture":
+                assert expected_at == 1  # u_1 = y_d moves: identified from iteration 1
+            assert expected_at is not None
+            assert np.isnan(record.predicted_growth[: expected_at - 1]).all()
+            assert np.isfinite(record.predicted_growth[expected_at - 1 :]).all()
+            first = record.predicted_growth[expected_at - 1]
+            last = record.predicted_growth[-1]
+            assert seed["identified_at"] == expected_at
+            assert seed["predicted_first"] == {
+                "growth": _json(first[[int(np.argmax(first))]])[0],
+                "joint": int(np.argmax(first)) + 1,
+            }
+            assert seed["predicted_last"]["growth"] == _json(last[[int(np.argmax(last))]])[0]
+            over = [
+                k + 1 for k in range(ITERATIONS) if np.nanmax(record.predicted_growth[k]) > 1.05
+            ]
+            assert seed["stopped_at"] == (over[0] if over else None)
+            # 3 iterations: the early growth window (from k = 2) is not complete
+            assert run_growth(record, (2, 12)) is None
+            assert seed["measured_growth"]["2-12"] is None
+
+
+def test_the_comparison_table_shows_the_per_seed_first_iteration(
+    experiment: dict[str, Any],
+) -> None:
+    text = experiment["markdown"]
+    assert text.startswith("#### circle: worst joint's r (eq. (46), all samples)")
+    for trajectory, first_sample in (("circle", 0), ("drinking", 1)):
+        record = _record(experiment["work"], trajectory, "mfailc")
+        rates = [
+            iteration_metrics(
+                y[first_sample:], record.y_d[first_sample:], rate_floor=RATE_FLOOR
+            ).max_error_rate.max()
+            for y in record.y
+        ]
+        section = text.split(f"#### {trajectory}: ")[1].split("####")[0]
+        # k = 1 and 3 of the comparison's iterations exist in a 3-iteration run
+        row = re.search(r"\| `mfailc` \| ([0-9.]+) \| ([0-9.]+) \| ", section)
+        assert row is not None
+        assert [row.group(1), row.group(2)] == [f"{rates[0]:.4f}", f"{rates[2]:.4f}"]
 
 
 def test_the_paper_input_starts_at_the_task_posture(experiment: dict[str, Any]) -> None:
@@ -239,7 +288,7 @@ def test_the_paper_input_starts_at_the_task_posture(experiment: dict[str, Any]) 
     np.testing.assert_array_equal(record.u[0], np.repeat(posture[None], SAMPLES, axis=0))
     # a moving u_1 carries the session's identification dither (controller/stability.py)
     dither = binary_dither(SAMPLES, 7, 0.002, seed=0)
-    for variant in ("mfailc", "mfailc_matched_improved"):
+    for variant in ("mfailc", "mfailc_paper_gain"):
         desired = _record(experiment["work"], "circle", variant)
         np.testing.assert_allclose(desired.u[0] - dither, desired.y_d, rtol=0, atol=1e-12)
 
