@@ -45,9 +45,15 @@ TABLE_ITERATIONS = (5, 10, 20, 30, 40)
 
 
 def _table_iterations(summaries: Summaries) -> list[int]:
-    completed = min(s.completed for by_variant in summaries.values() for s in by_variant.values())
+    """The paper's iterations that the longest variant reached (a shorter one shows '-')."""
+    completed = max(s.completed for by_variant in summaries.values() for s in by_variant.values())
     shown = [k for k in TABLE_ITERATIONS if k <= completed]
     return shown if shown else [completed]
+
+
+def _rate_cell(rates: FloatArray, k: int) -> str:
+    """``rates[k - 1]`` to 4 decimals, '-' past the iterations completed."""
+    return f"{rates[k - 1]:.4f}" if k <= rates.shape[0] else "-"
 
 
 def _reach(values: Sequence[int | None], median: float | None) -> str:
@@ -101,7 +107,7 @@ def comparison_markdown(summaries: Summaries, variants: Mapping[str, Variant]) -
     windows = [f"{first}-{last}" for first, last in GROWTH_WINDOWS]
     lines: list[str] = []
     for trajectory, by_variant in summaries.items():
-        completed = min(s.completed for s in by_variant.values())
+        completed = max(s.completed for s in by_variant.values())
         shown = [k for k in COMPARISON_ITERATIONS if k <= completed]
         samples = "t >= 1" if comparison_first_sample(trajectory) else "all samples"
         lines += [
@@ -116,7 +122,7 @@ def comparison_markdown(summaries: Summaries, variants: Mapping[str, Variant]) -
             "|---|" + "---|" * (len(shown) + 4 + len(windows)),
         ]
         for name, s in by_variant.items():
-            rates = [f"{s.median_worst_rate[k - 1]:.4f}" for k in shown]
+            rates = [_rate_cell(s.median_worst_rate, k) for k in shown]
             firsts = [r.first_to_rate for r in s.per_seed]
             median_first = median_iteration(firsts)
             lines.append(
@@ -191,33 +197,33 @@ def markdown(
                 continue
             rate = by_variant[name].median_rate
             for joint in range(rate.shape[1]):
-                cells = [f"{rate[k - 1, joint]:.4f}" for k in shown]
+                cells = [_rate_cell(rate[:, joint], k) for k in shown]
                 lines.append(f"| {trajectory} | j{joint + 1} | " + " | ".join(cells) + " |")
         lines.append("")
     windows = [f"{first}-{end}" for first, end in GROWTH_WINDOWS]
-    last = shown[-1]
     lines += [
         "#### Iterations to reach, and the last iteration",
         "",
         f"Per seed, the first iteration at which every joint has r <= {RATE_BOUND:g}, and "
         f"every joint max |e| < {ABS_BOUND_DEG:g} deg: median (per seed), '-' = not reached. "
-        f"Worst joint at k = {last}, median over seeds. 't >= 1': without y(0), the start "
+        "Worst joint at the last iteration k, median over seeds. 't >= 1': without y(0), the start "
         "posture, which no input can change. Growth: the measured factor per iteration of the "
         "RMS error over those iterations (the worst joint of the seeds' median), '-' if a seed "
         "did not get that far.",
         "",
         f"| trajectory | variant | to r <= {RATE_BOUND:g} | to max abs e < {ABS_BOUND_DEG:g} deg "
-        f"| to r <= {RATE_BOUND:g}, t >= 1 | worst r, k = {last} | worst r, k = {last}, t >= 1 "
-        f"| worst max abs e, k = {last} [deg] | shift | "
+        f"| to r <= {RATE_BOUND:g}, t >= 1 | k | worst r | worst r, t >= 1 "
+        "| worst max abs e [deg] | shift | "
         + " | ".join(f"growth k = {w}" for w in windows)
         + " |",
-        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows),
+        "|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows),
     ]
     for trajectory, by_variant in summaries.items():
         for name in names:
             if name not in by_variant:
                 continue
             s = by_variant[name]
+            last = s.completed
             worst_rate = float(s.median_rate[last - 1].max())
             worst_rate_from_1 = float(s.median_rate_from_1[last - 1].max())
             worst_abs = float(np.rad2deg(s.median_abs_rad[last - 1].max()))
@@ -225,7 +231,8 @@ def markdown(
             lines.append(
                 f"| {trajectory} | {name} | {_reach(s.to_rate, s.median_to_rate)} | "
                 f"{_reach(s.to_abs, s.median_to_abs)} | "
-                f"{_reach(s.to_rate_from_1, s.median_to_rate_from_1)} | {worst_rate:.4f} | "
+                f"{_reach(s.to_rate_from_1, s.median_to_rate_from_1)} | {last} | "
+                f"{worst_rate:.4f} | "
                 f"{worst_rate_from_1:.4f} | {worst_abs:.3f} | {shifts} | "
                 + " | ".join(_growth_cell(s.growth[w]) for w in windows)
                 + " |"
@@ -299,9 +306,11 @@ def document(
             tables[trajectory][name] = {
                 "seeds": s.seeds,
                 "completed": s.completed,
-                "max_error_rate_median": {str(k): floats(s.median_rate[k - 1]) for k in shown},
+                "max_error_rate_median": {
+                    str(k): floats(s.median_rate[k - 1]) for k in shown if k <= s.completed
+                },
                 "max_abs_error_rad_median": {
-                    str(k): floats(s.median_abs_rad[k - 1]) for k in shown
+                    str(k): floats(s.median_abs_rad[k - 1]) for k in shown if k <= s.completed
                 },
                 "median_rate_per_iteration": floats(s.median_rate),
                 "median_abs_error_rad_per_iteration": floats(s.median_abs_rad),

@@ -232,17 +232,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         run_file.write_text(json.dumps(run_info, indent=1) + "\n")
     run_time = run_info.get("run_time_s")
-    records = [RunRecord.load(spec.path) for spec in specs]
+    # --render-only renders the records there are (a variant may have run fewer seeds)
+    records = [
+        RunRecord.load(spec.path) for spec in specs if not args.render_only or spec.path.is_file()
+    ]
     summaries: Summaries = {}
     for trajectory in args.trajectories:
-        summaries[trajectory] = {
-            name: summarise(
-                [r for r in records if r.trajectory == trajectory and r.variant == name],
-                rate_floor,
-                config.safety.predicted_growth_margin,
-            )
-            for name in variants
-        }
+        summaries[trajectory] = {}
+        for name in variants:
+            runs = [r for r in records if r.trajectory == trajectory and r.variant == name]
+            if runs:
+                summaries[trajectory][name] = summarise(
+                    runs, rate_floor, config.safety.predicted_growth_margin
+                )
     seeds = list(range(args.seeds))
     settings = {
         "command": run_info.get("command"),

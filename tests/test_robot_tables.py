@@ -1,6 +1,6 @@
 """`kst-experiments tables` (experiments.robot_tables) on a tiny run through the real stack.
 
-One module-wide run: seed 0, 3 iterations of the first 60 samples of both trajectories, the
+One module-wide run: seed 0, 3 iterations of the first 120 samples of both trajectories, the
 paper's UCHAILC with its u_1, the registry's MFAILC as configured (2 replays) and MFAILC at the
 paper-implied gain, each on its own lockstep simulator subprocess over TCP. The tests check that
 what it writes is what the recorded arrays say, and that the predicted growth recorded is the
@@ -28,7 +28,7 @@ VARIANTS = ("uchailc_paper_posture", "mfailc", "mfailc_paper_gain")
 # the fixture's real runs take minutes on a loaded machine (simulator start-up, lockstep physics)
 pytestmark = pytest.mark.timeout(1800)
 ITERATIONS = 3
-SAMPLES = 60
+SAMPLES = 120  # the identification needs more samples than its 40 taps with margin
 RATE_FLOOR = 0.05
 
 
@@ -230,19 +230,10 @@ def test_the_recorded_prediction_is_the_sessions_and_the_tables_read_it(
             record = _record(experiment["work"], trajectory, variant)
             seed = tables[trajectory][variant]["comparison"]["per_seed"][0]
             assert record.predicted_growth.shape == (ITERATIONS, 7)
-            if variant == "uchailc_paper_posture":
-                # the paper's constant u_1 does not move: no identification from iteration 1 (and
-                # on these 60 samples the learned u_2 moves too little for one)
-                assert record.identified_at != 1
-                if record.identified_at is None:
-                    assert np.isnan(record.predicted_growth).all()
-                    assert seed["predicted_first"] is None
-                    assert seed["stopped_at"] is None
-                    continue
-            expected_at = record.identified_at
-            if variant != "uchailc_paper_posture":
-                assert expected_at == 1  # u_1 = y_d moves: identified from iteration 1
-            assert expected_at is not None
+            # u_1 = y_d moves: identified from iteration 1; the paper's constant u_1 does not
+            # move, so from the learned u_2
+            expected_at = 2 if variant == "uchailc_paper_posture" else 1
+            assert record.identified_at == expected_at
             assert np.isnan(record.predicted_growth[: expected_at - 1]).all()
             assert np.isfinite(record.predicted_growth[expected_at - 1 :]).all()
             first = record.predicted_growth[expected_at - 1]
