@@ -55,7 +55,7 @@ def variant(settings: list[str]) -> Variant:
         key, _, value = setting.partition("=")
         params[key] = yaml.safe_load(value)
     label = "NOILC, u_1 = y_d, " + (", ".join(settings) or "default parameters")
-    return Variant("noilc", "noilc", params, "desired", False, label)
+    return Variant("noilc", "noilc", params, "desired", label)
 
 
 def floor_rates(record: RunRecord) -> np.ndarray:

@@ -26,6 +26,10 @@ Around the step:
   u_1) cannot be identified from it; it takes one conservative P-type step
   Δu(t) = ``first_step_gain`` e_1(t+1) and is identified from the iteration differences after
   iteration 2.
+* **After iteration 2** (``second_model``, default "highpass") every joint is identified again
+  from iteration 1's data, this time above the dither's high-pass: the whole-band fit suits the
+  first step (mostly the trajectory's slow lag), the dither's band predicts the later, smaller
+  steps best (docs/laws.md, "noilc").
 * **Re-identification.** From iteration 3 on, the model predicts the change of the output,
   Δy_k = y_k - y_{k-1} ≈ G Δu_k. Where the measured prediction error is above
   ``reidentify_error`` times |Δy_k| and above ``reidentify_floor`` (RMS over the iteration), the
