@@ -541,17 +541,29 @@ class Connection(asyncio.BufferedProtocol):
             and (raw := data[: nbytes - 1]).isascii()
         ):
             # The servo hot path: the read is exactly the reply line of a one-line request.
-            # What the general path below does for it, without splitting into a list.
+            # What the general path below does for it, with _resolve() and _wake() inlined.
             self._line_waiter = None
-            wake = _resolve(waiter, raw.decode("ascii"))
+            callbacks = waiter._callbacks
+            if callbacks and len(callbacks) == 1:
+                fn, context = callbacks[0]
+                waiter.remove_done_callback(fn)
+                waiter.set_result(raw.decode("ascii"))
+            else:
+                fn = None
+                waiter.set_result(raw.decode("ascii"))
             if self._slot_waiters:
                 self._release()
             else:
                 self._expected = 0
                 self._one_shot = False
                 self._state = _IDLE
-            if wake is not None:
-                self._wake(waiter, wake)
+            if fn is not None:
+                try:
+                    context.run(fn, waiter)
+                except (SystemExit, KeyboardInterrupt):
+                    raise
+                except BaseException as exc:
+                    self._resume_failed(waiter, exc)
             return
         try:
             raw_lines = self._splitter.feed(self._read_buffer[:nbytes].tobytes())
@@ -590,10 +602,14 @@ class Connection(asyncio.BufferedProtocol):
             context.run(fn, waiter)
         except (SystemExit, KeyboardInterrupt):
             raise
-        except BaseException as exc:  # as the loop does for a failing callback
-            self._loop.call_exception_handler(
-                {"message": "resuming a kstpy call failed", "exception": exc, "future": waiter}
-            )
+        except BaseException as exc:
+            self._resume_failed(waiter, exc)
+
+    def _resume_failed(self, waiter: asyncio.Future[str], exc: BaseException) -> None:
+        # As the loop does for a callback that raised.
+        self._loop.call_exception_handler(
+            {"message": "resuming a kstpy call failed", "exception": exc, "future": waiter}
+        )
 
     def eof_received(self) -> bool:
         """The server closed its side: let the transport close."""
