@@ -7,6 +7,12 @@ error by 1 - L G per iteration; a position servo has G = 1 at low frequency, so 
 learned with L of about 0.08. MFAILC's gain is L = ρ φ̂ / (λ + φ̂²) (its input update); with φ̂
 frozen at φ̂1 (its estimate hardly moves when μ is large against Δu²), the φ̂1 that gives
 1 - L = c is the larger root of (1 - c) φ̂² - ρ φ̂ + (1 - c) λ = 0.
+
+The line through all five r_k has a free intercept. The quantity the calibration compares is the
+decay r_k / r_5, whose line passes through 1 at k = 5: :func:`decay_contraction` fits that line
+(least squares on log(r_k / r_5) over k = 10..40, through the origin at k = 5). On Table I's
+circle it gives 0.904-0.920 per joint, median 0.914 (φ̂1 7.01 instead of 7.35): r_5 sits above the
+free line on most joints, so the anchored fit is faster.
 """
 
 from __future__ import annotations
@@ -17,7 +23,14 @@ import numpy as np
 
 from experiments.paper_tables import TABLE_I
 
-__all__ = ["contraction", "implied_phi1", "learning_gain", "paper_contraction"]
+__all__ = [
+    "contraction",
+    "decay_contraction",
+    "implied_phi1",
+    "learning_gain",
+    "paper_contraction",
+    "paper_decay_contraction",
+]
 
 
 def contraction(rates: Mapping[int, float]) -> float:
@@ -31,6 +44,26 @@ def contraction(rates: Mapping[int, float]) -> float:
     log_r = np.log([rates[int(i)] for i in k])
     slope = float(np.polyfit(k, log_r, 1)[0])
     return float(np.exp(slope))
+
+
+def decay_contraction(rates: Mapping[int, float]) -> float:
+    """Per-iteration factor c of the decay r_k / r_1st = c^(k - 1st) through the first entry.
+
+    Least squares on log(r_k / r_1st) against k - 1st with no intercept, 1st the smallest k.
+
+    Parameters
+    ----------
+    rates : mapping of iteration k -> r_k > 0, at least two entries.
+    """
+    k = np.array(sorted(rates), dtype=np.float64)
+    steps = k[1:] - k[0]
+    log_decay = np.log([rates[int(i)] / rates[int(k[0])] for i in k[1:]])
+    return float(np.exp(steps @ log_decay / (steps @ steps)))
+
+
+def paper_decay_contraction(task: str = "circle") -> float:
+    """Median over joints of the per-joint :func:`decay_contraction` of the paper's Table I."""
+    return float(np.median([decay_contraction(rates) for rates in TABLE_I[task].values()]))
 
 
 def paper_contraction(task: str = "circle") -> float:

@@ -95,6 +95,9 @@ class RunSpec:
         Iterations of the last input without learning, after the learning iterations.
     config_path : Path
         Daemon configuration the engine and the limits come from.
+    simulator_args : tuple of str
+        Extra ``kst-fake-robot`` arguments (``--realism ideal``, ``--config FILE``), for
+        ablations; empty: the simulator's defaults.
     """
 
     variant: Variant
@@ -106,6 +109,7 @@ class RunSpec:
     samples: int | None = None
     replay_iterations: int = 0
     config_path: Path = SIM_CONFIG
+    simulator_args: tuple[str, ...] = ()
 
     @property
     def path(self) -> Path:
@@ -254,6 +258,7 @@ def run(spec: RunSpec) -> RunRecord:
         spec.patient,
         "--seed",
         str(spec.seed),
+        *spec.simulator_args,
         log_path=spec.path.with_suffix(".simulator.log"),
         startup_timeout=STARTUP_TIMEOUT_S,
     )

@@ -4,6 +4,7 @@ Usage::
 
     kst-experiments table-i [--seeds N] [--iterations K] [--phi1 X] [--json FILE]
         [--workers W] [--samples T] [--work-dir DIR] [--config FILE]
+        [--patient NAME] [--realism ideal|lab|clinic] [--sim-config FILE]
 
 Runs the variant ``mfailc_paper_gain_posture`` (:mod:`experiments.variants`: Hou-style steps η = 1,
 μ = 1, ρ = 0.6, λ = 0.01, the paper's u_1, φ̂1 fitted to Table I's decay by
@@ -38,14 +39,21 @@ from numpy.typing import NDArray
 
 from controller.config import load_config
 from experiments.engines import run_all
-from experiments.paper_gain import learning_gain, paper_contraction
+from experiments.paper_gain import (
+    implied_phi1,
+    learning_gain,
+    paper_contraction,
+    paper_decay_contraction,
+)
 from experiments.paper_tables import JOINTS, TABLE_I, TABLE_ITERATIONS
 from experiments.provenance import git_commit
 from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, run
 from experiments.statistics import run_metrics
 from experiments.variants import VARIANTS, Variant
+from fake_robot.patient import PATIENT_PRESETS
+from fake_robot.realism import REALISM_LEVELS
 
-__all__ = ["DOCUMENT_FORMAT", "VARIANT", "TableI", "main", "table_i"]
+__all__ = ["DOCUMENT_FORMAT", "VARIANT", "TableI", "joint_vector_rate", "main", "table_i"]
 
 FloatArray = NDArray[np.float64]
 
@@ -62,6 +70,28 @@ def _per_joint(values: FloatArray, shown: Sequence[int]) -> dict[str, dict[str, 
     return {
         joint: {str(k): float(values[k - 1, j]) for k in shown} for j, joint in enumerate(JOINTS)
     }
+
+
+def joint_vector_rate(y: FloatArray, y_d: FloatArray) -> FloatArray:
+    """The rate (46) read with |y_d(t)| the 2-norm of the desired joint vector.
+
+    ``r_j = max_t |y(t, j) - y_d(t, j)| / ||y_d(t)||_2``: the paper writes |y_d(t)| for the
+    7-vector y_d(t); this reading divides every joint's error by its length, which never comes
+    near 0 on the paper's postures (1.8-2.1 rad on the circle).
+
+    Parameters
+    ----------
+    y : ndarray, shape (K, T, 7), rad
+        Measured joints of K iterations.
+    y_d : ndarray, shape (T, 7), rad
+        Desired joints.
+
+    Returns
+    -------
+    ndarray, shape (K, 7), dimensionless
+    """
+    norm = np.linalg.norm(y_d, axis=1)[None, :, None]
+    return np.asarray(np.max(np.abs(y - y_d[None]) / norm, axis=1), dtype=np.float64)
 
 
 class TableI:
@@ -89,12 +119,20 @@ class TableI:
         )
         self.y_d_abs_max_rad: FloatArray = np.abs(ordered[0].y_d).max(axis=0)
         self.y_d_norm_rad: FloatArray = np.linalg.norm(ordered[0].y_d, axis=1)
+        self.rate_by_norm: FloatArray = np.median(
+            np.stack([joint_vector_rate(r.y[:completed], r.y_d) for r in ordered]), axis=0
+        )
+        """(K, 7) the rate over the 2-norm of the desired joint vector, median over seeds."""
 
-    def decay(self) -> dict[str, dict[str, float]]:
-        """joint -> "k" -> r_k / r_5 (this run's medians), for the shown k > 5."""
-        first = self.rate[TABLE_ITERATIONS[0] - 1]
+    def decay(self, rate: FloatArray | None = None) -> dict[str, dict[str, float]]:
+        """joint -> "k" -> r_k / r_5 (this run's medians), for the shown k > 5.
+
+        ``rate``: (K, 7) another reading of the rate (:attr:`rate_by_norm`); default :attr:`rate`.
+        """
+        rate = self.rate if rate is None else rate
+        first = rate[TABLE_ITERATIONS[0] - 1]
         return {
-            joint: {str(k): float(self.rate[k - 1, j] / first[j]) for k in self.shown[1:]}
+            joint: {str(k): float(rate[k - 1, j] / first[j]) for k in self.shown[1:]}
             for j, joint in enumerate(JOINTS)
         }
 
@@ -106,9 +144,9 @@ class TableI:
             for joint in JOINTS
         }
 
-    def decay_matches(self) -> dict[str, bool]:
+    def decay_matches(self, rate: FloatArray | None = None) -> dict[str, bool]:
         """Per joint: every shown r_k / r_5 within ±:data:`TOLERANCE` of the paper's."""
-        ours, paper = self.decay(), self.paper_decay()
+        ours, paper = self.decay(rate), self.paper_decay()
         return {
             joint: all(
                 abs(ours[joint][k] / paper[joint][k] - 1.0) <= TOLERANCE for k in ours[joint]
@@ -116,9 +154,9 @@ class TableI:
             for joint in JOINTS
         }
 
-    def matches_by_iteration(self) -> dict[str, int]:
+    def matches_by_iteration(self, rate: FloatArray | None = None) -> dict[str, int]:
         """ "k" -> how many joints have r_k / r_5 within ±:data:`TOLERANCE` of the paper's."""
-        ours, paper = self.decay(), self.paper_decay()
+        ours, paper = self.decay(rate), self.paper_decay()
         return {
             str(k): sum(
                 abs(ours[joint][str(k)] / paper[joint][str(k)] - 1.0) <= TOLERANCE
@@ -127,11 +165,12 @@ class TableI:
             for k in self.shown[1:]
         }
 
-    def level_ratio(self) -> dict[str, dict[str, float]]:
+    def level_ratio(self, rate: FloatArray | None = None) -> dict[str, dict[str, float]]:
         """joint -> "k" -> this run's r_k over the paper's."""
+        rate = self.rate if rate is None else rate
         paper = TABLE_I[TASK]
         return {
-            joint: {str(k): float(self.rate[k - 1, j] / paper[joint][k]) for k in self.shown}
+            joint: {str(k): float(rate[k - 1, j] / paper[joint][k]) for k in self.shown}
             for j, joint in enumerate(JOINTS)
         }
 
@@ -153,6 +192,9 @@ def table_i(
     table = TableI(records, rate_floor)
     params = dict(variant.params)
     matches = table.decay_matches()
+    by_norm = table.rate_by_norm
+    norm_matches = table.decay_matches(by_norm)
+    phi1 = float(params["phi1"])
     return {
         "format": DOCUMENT_FORMAT,
         "law": variant.law,
@@ -160,8 +202,10 @@ def table_i(
         "params": params,
         "fit": {
             "paper_contraction": paper_contraction(TASK),
-            "learning_gain": learning_gain(
-                float(params["phi1"]), float(params["rho"]), float(params["lam"])
+            "learning_gain": learning_gain(phi1, float(params["rho"]), float(params["lam"])),
+            "paper_decay_contraction": paper_decay_contraction(TASK),
+            "phi1_for_paper_decay": implied_phi1(
+                paper_decay_contraction(TASK), float(params["rho"]), float(params["lam"])
             ),
         },
         "settings": {**settings, "seeds": table.seeds, "rate_floor_rad": rate_floor},
@@ -182,6 +226,14 @@ def table_i(
             "min": float(table.y_d_norm_rad.min()),
             "median": float(np.median(table.y_d_norm_rad)),
             "max": float(table.y_d_norm_rad.max()),
+        },
+        "joint_vector_norm": {
+            TASK: _per_joint(by_norm, table.shown),
+            "decay": table.decay(by_norm),
+            "decay_within_30_percent": norm_matches,
+            "joints_within_30_percent": sum(norm_matches.values()),
+            "joints_within_30_percent_by_k": table.matches_by_iteration(by_norm),
+            "level_ratio": table.level_ratio(by_norm),
         },
     }
 
@@ -228,6 +280,27 @@ def render(doc: Mapping[str, Any]) -> str:
         f"|y_d(t)| over the 7 joints (2-norm) [rad]: {norm['min']:.3f} to {norm['max']:.3f}, "
         f"median {norm['median']:.3f}"
     )
+    by_norm = doc["joint_vector_norm"]
+    lines += [
+        "",
+        "read with |y_d(t)| the 2-norm of the joint vector: decay r_k / r_5 | within 30 %; "
+        "levels r_k / paper (ratio)",
+    ]
+    for joint in JOINTS:
+        ours = " ".join(f"{by_norm['decay'][joint][k]:5.3f}" for k in later)
+        cells = "  ".join(
+            f"{by_norm[TASK][joint][k]:.4f} ({by_norm['level_ratio'][joint][k]:.2f})" for k in shown
+        )
+        lines.append(f"{joint}  {ours} | {by_norm['decay_within_30_percent'][joint]}  {cells}")
+    lines.append(
+        f"{by_norm['joints_within_30_percent']} of 7 joints within 30 % at every k; per k: "
+        + ", ".join(f"k = {k}: {n}" for k, n in by_norm["joints_within_30_percent_by_k"].items())
+    )
+    fit = doc["fit"]
+    lines.append(
+        f"the paper's decay r_k / r_5 fitted through k = 5: {fit['paper_decay_contraction']:.4f} "
+        f"per iteration (phi1 {fit['phi1_for_paper_decay']:.2f})"
+    )
     return "\n".join(lines)
 
 
@@ -248,6 +321,22 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--work-dir", type=Path, default=Path("runs", "table_i"), help="run records"
     )
     parser.add_argument("--config", type=Path, default=SIM_CONFIG, help="daemon configuration")
+    parser.add_argument(
+        "--patient",
+        choices=sorted(PATIENT_PRESETS),
+        default=PATIENT,
+        help=f"patient preset (default {PATIENT}, as in every Table I run)",
+    )
+    parser.add_argument(
+        "--realism",
+        choices=sorted(REALISM_LEVELS),
+        help="the simulator's realism level (default: the simulator's own, lab)",
+    )
+    parser.add_argument(
+        "--sim-config",
+        type=Path,
+        help="kst-fake-robot --config FILE (e.g. a realism: section switching one term off)",
+    )
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.workers < 1 or args.iterations < TABLE_ITERATIONS[0]:
         parser.error("--seeds and --workers must be positive, --iterations at least 5")
@@ -266,6 +355,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             variant, name=f"{VARIANT}_{args.phi1:g}", params={**variant.params, "phi1": args.phi1}
         )
     rate_floor = load_config(args.config).safety.rate_floor_rad
+    simulator_args: tuple[str, ...] = ()
+    if args.realism is not None:
+        simulator_args += ("--realism", args.realism)
+    if args.sim_config is not None:
+        simulator_args += ("--config", str(args.sim_config.resolve()))
     specs = [
         RunSpec(
             variant=variant,
@@ -273,9 +367,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             seed=seed,
             iterations=args.iterations,
             out_dir=args.work_dir,
-            patient=PATIENT,
+            patient=args.patient,
             samples=args.samples,
             config_path=args.config,
+            simulator_args=simulator_args,
         )
         for seed in range(args.seeds)
     ]
@@ -290,7 +385,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "git_commit": git_commit(),
         "iterations": args.iterations,
         "samples": args.samples,
-        "patient": PATIENT,
+        "patient": args.patient,
+        "realism": args.realism or "lab",
+        "simulator_config": None if args.sim_config is None else str(args.sim_config),
     }
     doc = table_i(records, variant, rate_floor, settings)
     print(render(doc))

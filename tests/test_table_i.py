@@ -15,7 +15,14 @@ import pytest
 
 from controller.metrics import iteration_metrics
 from experiments import table_i
-from experiments.paper_gain import contraction, implied_phi1, learning_gain, paper_contraction
+from experiments.paper_gain import (
+    contraction,
+    decay_contraction,
+    implied_phi1,
+    learning_gain,
+    paper_contraction,
+    paper_decay_contraction,
+)
 from experiments.paper_tables import JOINTS, TABLE_I
 from experiments.robot_runs import RunRecord
 from experiments.variants import PAPER_GAIN_PHI1, VARIANTS
@@ -37,6 +44,34 @@ def test_paper_table_i_decays_by_about_0_92_per_iteration() -> None:
     assert min(per_joint) == pytest.approx(0.905, abs=5e-4)
     assert max(per_joint) == pytest.approx(0.920, abs=5e-4)
     assert paper_contraction() == pytest.approx(0.9183, abs=1e-4)
+
+
+def test_decay_contraction_is_anchored_at_the_first_iteration() -> None:
+    rates = {k: 0.3 * 0.87**k for k in (5, 10, 20, 30, 40)}
+    assert decay_contraction(rates) == pytest.approx(0.87, rel=1e-12)
+    # a first rate above the line: the free fit keeps the slope, the anchored one is faster
+    rates[5] *= 1.5
+    assert contraction(rates) > decay_contraction(rates)
+    # steps 5, 15, 25, 35: slope log 0.87 - log 1.5 * 80 / 2100
+    assert decay_contraction(rates) == pytest.approx(0.87 * 1.5 ** (-80 / 2100), rel=1e-12)
+
+
+def test_paper_decay_through_k5_is_0_914_per_iteration() -> None:
+    per_joint = [decay_contraction(rates) for rates in TABLE_I["circle"].values()]
+    assert min(per_joint) == pytest.approx(0.9037, abs=5e-4)
+    assert max(per_joint) == pytest.approx(0.9198, abs=5e-4)
+    assert paper_decay_contraction() == pytest.approx(0.9144, abs=1e-4)
+    assert implied_phi1(paper_decay_contraction(), rho=0.6, lam=0.01) == pytest.approx(
+        7.01, abs=0.01
+    )
+
+
+def test_joint_vector_rate_divides_by_the_norm_of_the_desired_joints() -> None:
+    y_d = np.array([[3.0, 4.0, 0, 0, 0, 0, 0], [0.0, 1.0, 0, 0, 0, 0, 0]])
+    y = y_d[None] + np.array([[[0.5, 0, 0, 0, 0, 0, 0], [0.2, 0, 0, 0, 0, 0, -0.3]]])
+    rates = table_i.joint_vector_rate(y, y_d)
+    assert rates.shape == (1, 7)
+    np.testing.assert_allclose(rates[0], [0.2, 0, 0, 0, 0, 0, 0.3])
 
 
 def test_implied_phi1_gives_the_gain_of_the_contraction() -> None:
@@ -114,6 +149,25 @@ def test_decay_and_levels_are_against_the_paper(run: dict[str, Any]) -> None:
         assert doc["implied_denominator_rad"][joint] == pytest.approx(implied)
     assert doc["joints_within_30_percent"] == sum(doc["decay_within_30_percent"].values())
     assert doc["joints_within_30_percent_by_k"] == {"10": doc["joints_within_30_percent"]}
+
+
+def test_the_joint_vector_reading_is_the_recorded_errors_over_the_norm(
+    run: dict[str, Any],
+) -> None:
+    record: RunRecord = run["record"]
+    by_norm = run["doc"]["joint_vector_norm"]
+    norms = np.linalg.norm(record.y_d, axis=1)
+    for k in (5, 10):
+        expected = (np.abs(record.y[k - 1] - record.y_d) / norms[:, None]).max(axis=0)
+        rates = [by_norm["circle"][joint][str(k)] for joint in JOINTS]
+        np.testing.assert_allclose(rates, expected, rtol=1e-12)
+    for joint in JOINTS:
+        ours = by_norm["circle"][joint]
+        assert by_norm["decay"][joint]["10"] == pytest.approx(ours["10"] / ours["5"], rel=1e-12)
+        assert by_norm["level_ratio"][joint]["5"] == pytest.approx(
+            ours["5"] / TABLE_I["circle"][joint][5]
+        )
+    assert by_norm["joints_within_30_percent"] == sum(by_norm["decay_within_30_percent"].values())
 
 
 def test_the_norm_of_the_desired_joint_vector_is_reported(run: dict[str, Any]) -> None:
