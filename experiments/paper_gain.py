@@ -11,8 +11,8 @@ frozen at φ̂1 (its estimate hardly moves when μ is large against Δu²), the 
 The line through all five r_k has a free intercept. The quantity the calibration compares is the
 decay r_k / r_5, whose line passes through 1 at k = 5: :func:`decay_contraction` fits that line
 (least squares on log(r_k / r_5) over k = 10..40, through the origin at k = 5). On Table I's
-circle it gives 0.904-0.920 per joint, median 0.914 (φ̂1 7.01 instead of 7.35): r_5 sits above the
-free line on most joints, so the anchored fit is faster.
+circle it gives 0.904-0.920 per joint, median 0.914 (φ̂1 7.01 instead of 7.35): r_5 sits 2-22 %
+above the free line on every joint, so the anchored fit is faster.
 """
 
 from __future__ import annotations

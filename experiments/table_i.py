@@ -4,7 +4,7 @@ Usage::
 
     kst-experiments table-i [--seeds N] [--iterations K] [--phi1 X] [--json FILE]
         [--workers W] [--samples T] [--work-dir DIR] [--config FILE]
-        [--patient NAME] [--realism ideal|lab|clinic] [--sim-config FILE]
+        [--patient NAME] [--realism ideal|lab|clinic] [--servo shaped|raw] [--sim-config FILE]
 
 Runs the variant ``mfailc_paper_gain_posture`` (:mod:`experiments.variants`: Hou-style steps η = 1,
 μ = 1, ρ = 0.6, λ = 0.01, the paper's u_1, φ̂1 fitted to Table I's decay by
@@ -333,6 +333,11 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="the simulator's realism level (default: the simulator's own, lab)",
     )
     parser.add_argument(
+        "--servo",
+        choices=("shaped", "raw"),
+        help="the simulator's DirectServo variant (default: the simulator's own, shaped)",
+    )
+    parser.add_argument(
         "--sim-config",
         type=Path,
         help="kst-fake-robot --config FILE (e.g. a realism: section switching one term off)",
@@ -358,6 +363,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     simulator_args: tuple[str, ...] = ()
     if args.realism is not None:
         simulator_args += ("--realism", args.realism)
+    if args.servo is not None:
+        simulator_args += ("--servo", args.servo)
     if args.sim_config is not None:
         simulator_args += ("--config", str(args.sim_config.resolve()))
     specs = [
@@ -387,6 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "samples": args.samples,
         "patient": args.patient,
         "realism": args.realism or "lab",
+        "servo": args.servo or "shaped",
         "simulator_config": None if args.sim_config is None else str(args.sim_config),
     }
     doc = table_i(records, variant, rate_floor, settings)

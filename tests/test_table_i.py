@@ -66,6 +66,29 @@ def test_paper_decay_through_k5_is_0_914_per_iteration() -> None:
     )
 
 
+def test_no_single_geometric_decay_matches_more_than_4_joints_of_table_i() -> None:
+    """One gain on a unit-gain plant decays every joint as c^(k - 5): docs/fake-robot-physics.md,
+    "Calibration against Table I", says no c gets 5 of 7 joints within ±30 % at every k."""
+    factors = np.linspace(0.85, 0.95, 20001)
+    matched = {
+        joint: np.all(
+            [
+                np.abs(factors ** (k - 5) / (rates[k] / rates[5]) - 1.0) <= table_i.TOLERANCE
+                for k in (10, 20, 30, 40)
+            ],
+            axis=0,
+        )
+        for joint, rates in TABLE_I["circle"].items()
+    }
+    count = np.sum(list(matched.values()), axis=0)
+    assert count.max() == 4
+    assert not matched["A2"].any()
+    assert not matched["A6"].any()
+    best = factors[count == 4]
+    assert best.min() == pytest.approx(0.9119, abs=2e-4)
+    assert best.max() == pytest.approx(0.9148, abs=2e-4)
+
+
 def test_joint_vector_rate_divides_by_the_norm_of_the_desired_joints() -> None:
     y_d = np.array([[3.0, 4.0, 0, 0, 0, 0, 0], [0.0, 1.0, 0, 0, 0, 0, 0]])
     y = y_d[None] + np.array([[[0.5, 0, 0, 0, 0, 0, 0], [0.2, 0, 0, 0, 0, 0, -0.3]]])
