@@ -15,7 +15,8 @@ port, then:
 
 2. The same three clients against a minimal constant-reply server (a forked blocking-socket
    process), so that the clients' own cost is not hidden by the simulator's; the client CPU
-   time per round trip is printed as well.
+   time per round trip is printed as well, and the Python and C function calls each client
+   makes per round trip (counted with ``sys.setprofile``, so unaffected by the machine's load).
 
 3. Lateness of a 30 Hz ``servo.step`` loop on absolute deadlines (tick k is due at
    ``t0 + k / 30``; the loop sleeps until the deadline, never ``sleep(period)`` after work)
@@ -39,6 +40,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from types import FrameType
 
 import numpy as np
 import uvloop
@@ -195,6 +197,41 @@ def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
         )
 
 
+def count_calls(port: int, n: int) -> None:
+    """Print the Python and C function calls per round trip of each client.
+
+    Counted with ``sys.setprofile`` over a run of ``2 n`` and one of ``n`` round trips; their
+    difference divided by ``n`` is the count per round trip, without the session's start and
+    stop. A Python call includes every resumption of a coroutine.
+    """
+    clients: dict[str, Callable[[list[np.ndarray]], object]] = {
+        "blocking": lambda qs: blocking_round_trips(port, qs),
+        "kstpy/asyncio": lambda qs: run_on(asyncio.new_event_loop, port, qs),
+        "kstpy/uvloop": lambda qs: run_on(uvloop.new_event_loop, port, qs),
+    }
+    print(f"calls per jpJP_ round trip, minimal constant server ({n} round trips):")
+    for name, client in clients.items():
+        counted = []
+        for size in (2 * n, n):
+            counts = {"call": 0, "c_call": 0}
+
+            def profile(
+                frame: FrameType, event: str, arg: object, counts: dict[str, int] = counts
+            ) -> None:
+                if event in counts:
+                    counts[event] += 1
+
+            qs = targets(size)
+            sys.setprofile(profile)
+            try:
+                client(qs)
+            finally:
+                sys.setprofile(None)
+            counted.append(counts)
+        python, c = ((counted[0][k] - counted[1][k]) / n for k in ("call", "c_call"))
+        print(f"  {name:14s} Python {python:5.1f}, C {c:5.1f}")
+
+
 # --- 30 Hz lateness -----------------------------------------------------------------
 
 
@@ -266,6 +303,7 @@ def main() -> None:
         compare_round_trips("lockstep simulator", port, args.round_trips, args.rounds)
     with constant_server() as port:
         compare_round_trips("minimal constant server", port, args.round_trips, args.rounds)
+        count_calls(port, args.round_trips)
     if args.seconds > 0:
         for name, factory in (
             ("asyncio", asyncio.new_event_loop),

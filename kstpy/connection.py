@@ -240,7 +240,8 @@ class Connection(asyncio.BufferedProtocol):
         except BaseException:  # a transport closing before connection_lost(): nothing sent
             self._release()
             raise
-        waiter: asyncio.Future[str] = loop.create_future()
+        # A plain future, built directly: the default loop's create_future() is a Python call.
+        waiter: asyncio.Future[str] = asyncio.Future(loop=loop)
         self._line_waiter = waiter
         self._reply_deadline = deadline
         if deadline < self._watchdog_when:
