@@ -13,18 +13,31 @@ from numpy.typing import NDArray
 from experiments.robot_runs import RunRecord
 from experiments.statistics import (
     ABS_BOUND_DEG,
+    COMPARISON_ITERATIONS,
     GROWTH_WINDOWS,
     RATE_BOUND,
+    LawSummary,
+    SeedResult,
     Summaries,
+    comparison_first_sample,
+    median_iteration,
     run_metrics,
 )
 from experiments.variants import Variant
 
-__all__ = ["DOCUMENT_FORMAT", "JSON_DIGITS", "TABLE_ITERATIONS", "document", "markdown", "to_json"]
+__all__ = [
+    "DOCUMENT_FORMAT",
+    "JSON_DIGITS",
+    "TABLE_ITERATIONS",
+    "comparison_markdown",
+    "document",
+    "markdown",
+    "to_json",
+]
 
 FloatArray = NDArray[np.float64]
 
-DOCUMENT_FORMAT = "robot-tables/1"
+DOCUMENT_FORMAT = "robot-tables/2"
 JSON_DIGITS = 6
 """Significant digits of the floats in the JSON document."""
 TABLE_ITERATIONS = (5, 10, 20, 30, 40)
@@ -32,9 +45,15 @@ TABLE_ITERATIONS = (5, 10, 20, 30, 40)
 
 
 def _table_iterations(summaries: Summaries) -> list[int]:
-    completed = min(s.completed for by_variant in summaries.values() for s in by_variant.values())
+    """The paper's iterations that the longest variant reached (a shorter one shows '-')."""
+    completed = max(s.completed for by_variant in summaries.values() for s in by_variant.values())
     shown = [k for k in TABLE_ITERATIONS if k <= completed]
     return shown if shown else [completed]
+
+
+def _rate_cell(rates: FloatArray, k: int) -> str:
+    """``rates[k - 1]`` to 4 decimals, '-' past the iterations completed."""
+    return f"{rates[k - 1]:.4f}" if k <= rates.shape[0] else "-"
 
 
 def _reach(values: Sequence[int | None], median: float | None) -> str:
@@ -50,6 +69,108 @@ def _growth_cell(growth: FloatArray | None) -> str:
         return "-"
     worst = int(np.argmax(growth))
     return f"{growth[worst]:.3f} (A{worst + 1})"
+
+
+def _pair(value: tuple[float, int] | None) -> str:
+    return "-" if value is None else f"{value[0]:.3f} (A{value[1]})"
+
+
+def _median_pair(values: Sequence[tuple[float, int] | None]) -> str:
+    """Median over seeds of a worst-joint growth, its range and the joints, or '-'."""
+    known = [v for v in values if v is not None]
+    if not known:
+        return "-"
+    growths = [v[0] for v in known]
+    joints = ", ".join(f"A{j}" for j in sorted({v[1] for v in known}))
+    spread = f"{min(growths):.3f}-{max(growths):.3f}, " if len(known) > 1 else ""
+    missing = f", {len(values) - len(known)} seed(s) -" if len(known) < len(values) else ""
+    return f"{float(np.median(growths)):.3f} ({spread}{joints}{missing})"
+
+
+def _per_seed_k(values: Sequence[int | None]) -> str:
+    return ", ".join("-" if v is None else str(v) for v in values)
+
+
+def _stopped(results: Sequence[SeedResult]) -> str:
+    """When the daemon's predictor would have stopped the seeds' runs, and when r doubled."""
+    stops = [r.stopped_at for r in results]
+    if all(v is None for v in stops):
+        return "never"
+    doubled = [r.doubled_at for r in results]
+    return f"after k = {_per_seed_k(stops)}; r > 2x best at k = {_per_seed_k(doubled)}"
+
+
+def comparison_markdown(summaries: Summaries, variants: Mapping[str, Variant]) -> str:
+    """The comparison: per task, one row per variant with the worst joint's median r at
+    :data:`COMPARISON_ITERATIONS`, the first k with r <= 0.01 per seed, the daemon's predicted
+    growth and the measured growth; then the same per seed."""
+    windows = [f"{first}-{last}" for first, last in GROWTH_WINDOWS]
+    lines: list[str] = []
+    for trajectory, by_variant in summaries.items():
+        completed = max(s.completed for s in by_variant.values())
+        shown = [k for k in COMPARISON_ITERATIONS if k <= completed]
+        samples = "t >= 1" if comparison_first_sample(trajectory) else "all samples"
+        lines += [
+            f"#### {trajectory}: worst joint's r (eq. (46), {samples}), median over seeds",
+            "",
+            "| law | "
+            + " | ".join(f"k = {k}" for k in shown)
+            + f" | first k with r <= {RATE_BOUND:g}: median (per seed) | predicted growth after "
+            "identification | predicted at the end | "
+            + " | ".join(f"measured k = {w}" for w in windows)
+            + " | the daemon would stop it |",
+            "|---|" + "---|" * (len(shown) + 4 + len(windows)),
+        ]
+        for name, s in by_variant.items():
+            rates = [_rate_cell(s.median_worst_rate, k) for k in shown]
+            firsts = [r.first_to_rate for r in s.per_seed]
+            median_first = median_iteration(firsts)
+            lines.append(
+                f"| `{name}` | "
+                + " | ".join(rates)
+                + f" | {_reach(firsts, median_first)} | "
+                + _median_pair([r.predicted_first for r in s.per_seed])
+                + " | "
+                + _median_pair([r.predicted_last for r in s.per_seed])
+                + " | "
+                + " | ".join(_median_pair([r.measured[w] for r in s.per_seed]) for w in windows)
+                + f" | {_stopped(s.per_seed)} |"
+            )
+        lines.append("")
+    lines += _per_seed_markdown(summaries, variants, windows)
+    return "\n".join(lines) + "\n"
+
+
+def _per_seed_markdown(
+    summaries: Summaries, variants: Mapping[str, Variant], windows: Sequence[str]
+) -> list[str]:
+    lines = [
+        "#### Per seed",
+        "",
+        "| task | law | seed | first k with r <= 0.01 | best r (k) | r > 2x best at k "
+        "| identified at | predicted after identification | predicted at the end | "
+        + " | ".join(f"measured k = {w}" for w in windows)
+        + " | stop after k |",
+        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows) + "---|",
+    ]
+    for trajectory, by_variant in summaries.items():
+        for name in variants:
+            s: LawSummary | None = by_variant.get(name)
+            if s is None:
+                continue
+            for r in s.per_seed:
+                lines.append(
+                    f"| {trajectory} | `{name}` | {r.seed} | "
+                    f"{'-' if r.first_to_rate is None else r.first_to_rate} | "
+                    f"{r.best_rate:.4f} ({r.best_at}) | "
+                    f"{'-' if r.doubled_at is None else r.doubled_at} | "
+                    f"{'-' if r.identified_at is None else r.identified_at} | "
+                    f"{_pair(r.predicted_first)} | {_pair(r.predicted_last)} | "
+                    + " | ".join(_pair(r.measured[w]) for w in windows)
+                    + f" | {'-' if r.stopped_at is None else r.stopped_at} |"
+                )
+    lines.append("")
+    return lines
 
 
 def markdown(
@@ -76,33 +197,33 @@ def markdown(
                 continue
             rate = by_variant[name].median_rate
             for joint in range(rate.shape[1]):
-                cells = [f"{rate[k - 1, joint]:.4f}" for k in shown]
+                cells = [_rate_cell(rate[:, joint], k) for k in shown]
                 lines.append(f"| {trajectory} | j{joint + 1} | " + " | ".join(cells) + " |")
         lines.append("")
     windows = [f"{first}-{end}" for first, end in GROWTH_WINDOWS]
-    last = shown[-1]
     lines += [
         "#### Iterations to reach, and the last iteration",
         "",
         f"Per seed, the first iteration at which every joint has r <= {RATE_BOUND:g}, and "
         f"every joint max |e| < {ABS_BOUND_DEG:g} deg: median (per seed), '-' = not reached. "
-        f"Worst joint at k = {last}, median over seeds. 't >= 1': without y(0), the start "
+        "Worst joint at the last iteration k, median over seeds. 't >= 1': without y(0), the start "
         "posture, which no input can change. Growth: the measured factor per iteration of the "
         "RMS error over those iterations (the worst joint of the seeds' median), '-' if a seed "
         "did not get that far.",
         "",
         f"| trajectory | variant | to r <= {RATE_BOUND:g} | to max abs e < {ABS_BOUND_DEG:g} deg "
-        f"| to r <= {RATE_BOUND:g}, t >= 1 | worst r, k = {last} | worst r, k = {last}, t >= 1 "
-        f"| worst max abs e, k = {last} [deg] | shift | "
+        f"| to r <= {RATE_BOUND:g}, t >= 1 | k | worst r | worst r, t >= 1 "
+        "| worst max abs e [deg] | shift | "
         + " | ".join(f"growth k = {w}" for w in windows)
         + " |",
-        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows),
+        "|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows),
     ]
     for trajectory, by_variant in summaries.items():
         for name in names:
             if name not in by_variant:
                 continue
             s = by_variant[name]
+            last = s.completed
             worst_rate = float(s.median_rate[last - 1].max())
             worst_rate_from_1 = float(s.median_rate_from_1[last - 1].max())
             worst_abs = float(np.rad2deg(s.median_abs_rad[last - 1].max()))
@@ -110,7 +231,8 @@ def markdown(
             lines.append(
                 f"| {trajectory} | {name} | {_reach(s.to_rate, s.median_to_rate)} | "
                 f"{_reach(s.to_abs, s.median_to_abs)} | "
-                f"{_reach(s.to_rate_from_1, s.median_to_rate_from_1)} | {worst_rate:.4f} | "
+                f"{_reach(s.to_rate_from_1, s.median_to_rate_from_1)} | {last} | "
+                f"{worst_rate:.4f} | "
                 f"{worst_rate_from_1:.4f} | {worst_abs:.3f} | {shifts} | "
                 + " | ".join(_growth_cell(s.growth[w]) for w in windows)
                 + " |"
@@ -165,12 +287,15 @@ def document(
                 "completed": record.completed,
                 "aborted": record.aborted,
                 "shift": record.shift,
-                "delay": None if record.delay is None else record.delay,
-                "delay_confidence": None if record.delay is None else record.delay_confidence,
                 "saturated_samples": record.saturated.tolist(),
                 "wall_time_s": record.wall_time_s,
                 "max_error_rate": metrics.max_error_rate.tolist(),
                 "max_abs_error_rad": metrics.max_abs_error_rad.tolist(),
+                "identified_at": record.identified_at,
+                "predicted_growth": [
+                    None if not np.isfinite(row).any() else row.tolist()
+                    for row in record.predicted_growth
+                ],
             }
         )
     shown = _table_iterations(summaries)
@@ -181,9 +306,11 @@ def document(
             tables[trajectory][name] = {
                 "seeds": s.seeds,
                 "completed": s.completed,
-                "max_error_rate_median": {str(k): floats(s.median_rate[k - 1]) for k in shown},
+                "max_error_rate_median": {
+                    str(k): floats(s.median_rate[k - 1]) for k in shown if k <= s.completed
+                },
                 "max_abs_error_rad_median": {
-                    str(k): floats(s.median_abs_rad[k - 1]) for k in shown
+                    str(k): floats(s.median_abs_rad[k - 1]) for k in shown if k <= s.completed
                 },
                 "median_rate_per_iteration": floats(s.median_rate),
                 "median_abs_error_rad_per_iteration": floats(s.median_abs_rad),
@@ -195,12 +322,16 @@ def document(
                     "median": s.median_to_rate_from_1,
                 },
                 "shifts": s.shifts,
-                "delays": s.delays,
                 "saturated_samples": s.saturated,
                 "aborted": s.aborted,
                 "floor_rate": floats(s.floor_rate),
                 "floor_abs_rad": floats(s.floor_abs_rad),
                 "measured_growth": {w: floats(g) for w, g in s.growth.items()},
+                "comparison": {
+                    "first_sample": comparison_first_sample(trajectory),
+                    "median_worst_rate_per_iteration": floats(s.median_worst_rate),
+                    "per_seed": [r.to_dict() for r in s.per_seed],
+                },
             }
     return {
         "format": DOCUMENT_FORMAT,
