@@ -20,8 +20,9 @@ outside the datasheet joint range raises :class:`UnsafeCommandError`, and the ar
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from operator import le
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -29,12 +30,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from fake_robot import compiled
 from fake_robot.motion import HoldPosition, SetpointLaw
-from fake_robot.patient import Patient
+from fake_robot.patient import Patient, PatientCheckpoint
 from fake_robot.realism import Realism, SensorModel, TransportModel
 from kstpy.models import RobotModel, load_model, pinocchio_model
 
 __all__ = [
     "Arm",
+    "ArmCheckpoint",
     "KernelStepper",
     "KinematicArm",
     "UnsafeCommandError",
@@ -120,6 +122,25 @@ class Arm(Protocol):
     def start_session(self) -> None:
         """A new training repetition begins (servo start): the patient draws its variation."""
         ...
+
+    def checkpoint(self, law: SetpointLaw, steps: int) -> ArmCheckpoint:
+        """What the next ``steps`` steps of ``law`` will change, to :meth:`rewind` to."""
+        ...
+
+    def rewind(self, checkpoint: ArmCheckpoint) -> None:
+        """Put the arm, the law and the patient back as they were at ``checkpoint``."""
+        ...
+
+
+@dataclass(frozen=True)
+class ArmCheckpoint:
+    """An arm's state before some steps (:meth:`Arm.checkpoint`): copies of the arrays the
+    kernel writes, the session step and the patient's part."""
+
+    session_step: int
+    arrays: tuple[tuple[NDArray[Any], NDArray[Any]], ...]
+    """``(live, copy)`` pairs: the arm state's and the law's arrays."""
+    patient: PatientCheckpoint | None
 
 
 def sensor_reading(sensors: SensorModel, q: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -220,6 +241,7 @@ class KernelStepper:
         self.patient = patient
         self.session_step = 0
         """Physics steps since the session (repetition) began."""
+        self._state_arrays = tuple(state)
         self._law = HoldPosition(state.q).kernel
         self._terms = compiled.no_patient(servo.h) if patient is None else patient.terms(0, 1)
         self.kernel = compiled.make_kernel(
@@ -270,6 +292,26 @@ class KernelStepper:
                 return done, UnsafeCommandError(f"set-point {q_dest!r} leaves the joint range")
             if stop == compiled.STOP_FINISHED or done >= steps:
                 return done, None
+
+    def checkpoint(self, law: SetpointLaw, steps: int) -> ArmCheckpoint:
+        """What ``steps`` steps of ``law`` will change; see :meth:`Arm.checkpoint`."""
+        spec = law.kernel
+        live = (*self._state_arrays, spec.setpoint, spec.previous, spec.progress)
+        return ArmCheckpoint(
+            session_step=self.session_step,
+            arrays=tuple((array, array.copy()) for array in live),
+            patient=None
+            if self.patient is None
+            else self.patient.checkpoint(self.session_step, steps),
+        )
+
+    def rewind(self, checkpoint: ArmCheckpoint) -> None:
+        """Back to ``checkpoint``; see :meth:`Arm.rewind`."""
+        for live, saved in checkpoint.arrays:
+            live[...] = saved
+        self.session_step = checkpoint.session_step
+        if self.patient is not None and checkpoint.patient is not None:
+            self.patient.rewind(checkpoint.patient)
 
 
 class KinematicArm:
@@ -407,6 +449,14 @@ class KinematicArm:
         self._stepper.session_step = 0
         if self.patient is not None:
             self.patient.start_session(self.flange_pose()[:3, 3])
+
+    def checkpoint(self, law: SetpointLaw, steps: int) -> ArmCheckpoint:
+        """What ``steps`` steps of ``law`` will change; see :meth:`Arm.checkpoint`."""
+        return self._stepper.checkpoint(law, steps)
+
+    def rewind(self, checkpoint: ArmCheckpoint) -> None:
+        """Back to ``checkpoint``; see :meth:`Arm.rewind`."""
+        self._stepper.rewind(checkpoint)
 
     def _place_patient(self) -> None:
         self._stepper.session_step = 0

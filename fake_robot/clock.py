@@ -14,6 +14,13 @@ advances both in steps of ``arm.physics_dt`` (1 ms). A clock decides when:
   exactly that period in real time: ``u(t)`` first shows in the reply to sample ``t+1``.
   Point-to-point motions are computed as fast as the CPU allows. The server still keeps a
   minimal wall-clock gap between a motion's acknowledgement and its completion line.
+
+  The period before a sample depends on nothing the sample brings (the previous target, the
+  seeded transport delay), so the server runs it ahead, right after its reply, while the
+  client takes its turn (:meth:`LockstepClock.run_ahead`): with client and server on two
+  cores the physics no longer adds to the round trip. A line other than the next servo sample
+  first puts the arm back (:meth:`LockstepClock.discard_ahead`), so every reply is what it
+  would have been without running ahead.
 """
 
 from __future__ import annotations
@@ -21,13 +28,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import structlog
 from numpy.typing import NDArray
 
-from fake_robot.arm import Arm
+from fake_robot.arm import Arm, ArmCheckpoint
 from fake_robot.motion import HoldPosition, JointPath, SetpointLaw
 
 __all__ = ["Clock", "LockstepClock", "Physics", "RealtimeClock", "make_clock"]
@@ -121,6 +129,14 @@ class Clock(Protocol):
         """A servo sample has arrived; called before its target is written and its reply sent."""
         ...
 
+    def run_ahead(self) -> None:
+        """A servo sample has been answered: the time until the next one may pass now."""
+        ...
+
+    def discard_ahead(self) -> None:
+        """A line other than a servo sample has come: undo what :meth:`run_ahead` did."""
+        ...
+
     async def run_motion(self, motion: JointPath) -> None:
         """Return once ``motion`` (the active law) has finished."""
         ...
@@ -161,6 +177,12 @@ class RealtimeClock:
 
     def on_servo_sample(self) -> None:
         """Nothing: the stepping task runs the servo."""
+
+    def run_ahead(self) -> None:
+        """Nothing: the wall clock decides."""
+
+    def discard_ahead(self) -> None:
+        """Nothing: the wall clock decides."""
 
     async def run_motion(self, motion: JointPath) -> None:
         """Wait until the stepping task has finished ``motion``."""
@@ -219,6 +241,8 @@ class LockstepClock:
         self._debt = 0.0
         self._transport = physics.arm.transport
         self._last_delay = 0.0
+        self._pending_delay: float | None = None
+        self._ahead: _Ahead | None = None
 
     def start(self) -> None:
         """Nothing to start."""
@@ -228,18 +252,60 @@ class LockstepClock:
 
     def on_servo_sample(self) -> None:
         """Advance one period under the current target (whole physics steps; the fraction
-        carries to the next sample).
+        carries to the next sample), unless :meth:`run_ahead` has already done so.
 
         With transport delay (:class:`fake_robot.realism.TransportModel`), the client sends at
         whole periods and sample ``k`` arrives ``d_k`` later, so the time since the previous
         arrival is ``period + d_k - d_(k-1)``: seeded, so deterministic per seed.
         """
-        delay = self._transport.next_delay()
-        self._debt += self._steps_per_sample + (delay - self._last_delay) / self.physics.dt
-        self._last_delay = delay
-        steps = max(0, int(self._debt + 1e-9))
-        self._debt -= steps
+        if self._ahead is not None:
+            self._ahead = None
+            return
+        steps, self._debt, self._last_delay = self._next_period()
         self.physics.advance(steps)
+
+    def run_ahead(self) -> None:
+        """Run the next sample's period now, under the target just written.
+
+        Kept if the next line is a servo sample (:meth:`on_servo_sample` then has nothing to
+        do), undone by :meth:`discard_ahead` otherwise. A period in which the arm would refuse
+        its set-point is not run ahead: the sample runs it, with the fault handling of
+        :meth:`Physics.advance`.
+        """
+        if self._ahead is not None:
+            return
+        physics, arm = self.physics, self.physics.arm
+        saved = (self._debt, self._last_delay, physics.steps)
+        steps, debt, delay = self._next_period()
+        checkpoint = arm.checkpoint(physics.law, steps)
+        taken, error = arm.run(physics.law, steps)
+        if error is not None or taken != steps:
+            arm.rewind(checkpoint)
+            self._pending_delay = delay
+            return
+        self._debt, self._last_delay = debt, delay
+        physics.steps += steps
+        self._ahead = _Ahead(checkpoint, saved, delay)
+
+    def discard_ahead(self) -> None:
+        """Put the arm and the clock back to before :meth:`run_ahead` (if it ran)."""
+        ahead = self._ahead
+        if ahead is None:
+            return
+        self._ahead = None
+        self.physics.arm.rewind(ahead.checkpoint)
+        self._debt, self._last_delay, self.physics.steps = ahead.clock
+        self._pending_delay = ahead.delay
+
+    def _next_period(self) -> tuple[int, float, float]:
+        """The next period's physics steps, the fraction of a step left after it, its delay."""
+        delay = self._pending_delay
+        if delay is None:
+            delay = self._transport.next_delay()
+        self._pending_delay = None
+        debt = self._debt + (self._steps_per_sample + (delay - self._last_delay) / self.physics.dt)
+        steps = max(0, int(debt + 1e-9))
+        return steps, debt - steps, delay
 
     async def run_motion(self, motion: JointPath) -> None:
         """Compute ``motion`` to its end, yielding to the event loop between chunks."""
@@ -250,6 +316,15 @@ class LockstepClock:
     async def run_for(self, duration_s: float) -> None:
         """Advance ``duration_s`` of simulated time (whole physics steps) at once."""
         self.physics.advance(round(duration_s / self.physics.dt))
+
+
+@dataclass(frozen=True)
+class _Ahead:
+    """A period run ahead: the arm's checkpoint, the clock's numbers before it, its delay."""
+
+    checkpoint: ArmCheckpoint
+    clock: tuple[float, float, int]
+    delay: float
 
 
 def make_clock(name: str, physics: Physics, period_s: float = DEFAULT_PERIOD_S) -> Clock:

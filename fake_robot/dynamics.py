@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from fake_robot import compiled
 from fake_robot.arm import (
+    ArmCheckpoint,
     KernelStepper,
     UnsafeCommandError,
     check_joint_positions,
@@ -258,6 +259,14 @@ class PinocchioArm:
         if self.patient is not None:
             self.patient.start_session(self._flange_position())
             self._sample_patient()
+
+    def checkpoint(self, law: SetpointLaw, steps: int) -> ArmCheckpoint:
+        """What ``steps`` steps of ``law`` change; see :meth:`fake_robot.arm.Arm.checkpoint`."""
+        return self._stepper.checkpoint(law, steps)
+
+    def rewind(self, checkpoint: ArmCheckpoint) -> None:
+        """Back to ``checkpoint``; see :meth:`fake_robot.arm.Arm.rewind`."""
+        self._stepper.rewind(checkpoint)
 
     def _place_patient(self) -> None:
         """Anchor the patient at the flange and read the torques of holding still there."""

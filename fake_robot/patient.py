@@ -40,6 +40,7 @@ __all__ = [
     "CLINIC_TERMS",
     "PATIENT_PRESETS",
     "Patient",
+    "PatientCheckpoint",
     "PatientConfig",
     "UnknownPatientError",
     "patient_preset",
@@ -311,6 +312,18 @@ def patient_preset(name: str, strength: str = "standard") -> PatientConfig:
     return config
 
 
+@dataclass(frozen=True)
+class PatientCheckpoint:
+    """A patient before some steps (:meth:`Patient.checkpoint`)."""
+
+    first: int
+    """Session step of the first recorded row saved."""
+    rows: NDArray[np.float64]
+    """Copies of the recorded hand velocities those steps will overwrite, (m, 3) [m/s]."""
+    recorded: int
+    catch: NDArray[np.int64]
+
+
 class Patient:
     """The seeded patient model; one :meth:`start_session` per training repetition.
 
@@ -488,6 +501,23 @@ class Patient:
                 record=self._record,
             )
         return self._terms
+
+    def checkpoint(self, first: int, count: int) -> PatientCheckpoint:
+        """What ``count`` steps from session step ``first`` will change (the reflex's catch, the
+        recorded hand velocity), to :meth:`rewind` to."""
+        return PatientCheckpoint(
+            first=first,
+            rows=self._record[first : first + count].copy(),
+            recorded=self._recorded,
+            catch=self.catch.copy(),
+        )
+
+    def rewind(self, checkpoint: PatientCheckpoint) -> None:
+        """Back to ``checkpoint`` (the rows of the force stay: they depend on time only)."""
+        first = checkpoint.first
+        self._record[first : first + len(checkpoint.rows)] = checkpoint.rows
+        self._recorded = checkpoint.recorded
+        self.catch[:] = checkpoint.catch
 
     def wrench(self, t: float, position: ArrayLike, velocity: ArrayLike) -> NDArray[np.float64]:
         """The patient's wrench on the flange at session time ``t`` [s], shape (6,).

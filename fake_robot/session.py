@@ -248,6 +248,7 @@ class Session:
         self._cartesian_target = np.zeros(7)
         self._cartesian_seed = np.zeros(7)
         self._cartesian_null = np.zeros(7)
+        self._sampled = False
         self._position_min = model.position_min.tolist()
         self._position_max = model.position_max.tolist()
         self._loop = asyncio.get_running_loop()
@@ -278,6 +279,11 @@ class Session:
                         if self.reader_dead:
                             break
                 await writer.drain()
+                if self._sampled:
+                    # Replied to a servo sample: the next period passes while the client works.
+                    self._sampled = False
+                    if self.mode in SERVO_MODES:
+                        self.clock.run_ahead()
         except SessionEnd as end:
             return str(end)
         except ConnectionError as exc:
@@ -334,6 +340,7 @@ class Session:
 
     def finish(self) -> None:
         """The client has gone: cancel the main side's work and stop the arm where it is."""
+        self.clock.discard_ahead()
         if self._main_task is not None and not self._main_task.done():
             self._main_task.cancel()
         if self.mode is not Mode.IDLE:
@@ -350,6 +357,8 @@ class Session:
         command = dispatch(text)
         if command is None:
             return
+        if command.wire not in _SAMPLES:
+            self.clock.discard_ahead()
         if command.thread is Thread.MAIN and self.mode is not Mode.IDLE:
             _log.info("command.lost", command=command.wire, mode=self.mode.value)
             return
@@ -359,6 +368,7 @@ class Session:
             try:
                 values = parse_arguments(command, text)
             except KstProtocolError as exc:
+                self.clock.discard_ahead()
                 self.policy.malformed(self, command, str(exc))
                 return
         command = self.policy.dispatched(command)
@@ -439,6 +449,7 @@ class Session:
         """
         if self.mode in SERVO_MODES:
             self.clock.on_servo_sample()
+            self._sampled = True
 
     def _joint_problem(self, q: NDArray[np.float64]) -> str | None:
         values = q.tolist()
@@ -787,6 +798,12 @@ class Session:
     """The handler of every command of :data:`kstpy.protocol.COMMANDS`, by wire name."""
 
 
+_SAMPLES = frozenset(
+    wire
+    for wire, handler in Session.HANDLERS.items()
+    if handler in (Session._joint_target, Session._velocity_target, Session._cartesian_sample)
+)
+"""The servo samples: the lines that find the period before them already run ahead."""
 _UNPARSED = frozenset({"handGuiding", "preciseHandGuiding"})
 """Stubs on the LTS server: answered ``done`` whatever follows their name."""
 

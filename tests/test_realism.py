@@ -199,6 +199,9 @@ async def test_external_torques_on_the_wire_are_j_transpose_of_the_patient_force
     for k in range(60):
         target = REHAB + 0.1 * math.sin(2 * math.pi * 0.5 * k * PERIOD)
         reply = np.array(reply_numbers(await client.request(wire("jpExT_", target))))
+        # A reader line puts the arm back where it was at the reply: the server has run the
+        # next period ahead (fake_robot.clock.LockstepClock.run_ahead).
+        await client.request("getJointsPositions")
         force = arm.external_wrench()[:3]  # the patient's force and the passive arm's reaction
         jacobian = pin.computeFrameJacobian(
             model, model.createData(), arm._state.q, flange, pin.LOCAL_WORLD_ALIGNED
