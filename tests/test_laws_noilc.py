@@ -176,7 +176,8 @@ def test_a_joint_that_does_not_move_in_u1_is_identified_after_iteration_two() ->
 )
 def test_the_second_model_is_kept_or_identified_again(second_model: str, kept: bool) -> None:
     y_d = reference()
-    law = Noilc(replace(FAST, second_model=second_model), N)  # type: ignore[arg-type]
+    params = replace(FAST, first_highpass=None, second_model=second_model)  # type: ignore[arg-type]
+    law = Noilc(params, N)
     start = law.initial_state(y_d, y_d)
     first = law.update(start, run_plant(plant_firs(), np.asarray(start.u), y_d))
     second = law.update(first, run_plant(plant_firs(), np.asarray(first.u), y_d))

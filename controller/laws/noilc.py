@@ -26,10 +26,12 @@ Around the step:
   u_1) cannot be identified from it; it takes one conservative P-type step
   Δu(t) = ``first_step_gain`` e_1(t+1) and is identified from the iteration differences after
   iteration 2.
-* **After iteration 2** (``second_model``, default "highpass") every joint is identified again
-  from iteration 1's data, this time above the dither's high-pass: the whole-band fit suits the
-  first step (mostly the trajectory's slow lag), the dither's band predicts the later, smaller
-  steps best (docs/laws.md, "noilc").
+  By default the fit is made above the dither's high-pass (``first_highpass``), the band that
+  predicts the later, smaller steps best; the trajectory's own response, below it, enters with a
+  small weight.
+* **After iteration 2** (``second_model``, default "keep") iteration 1's model stays;
+  "highpass" identifies iteration 1 again above the high-pass (after a whole-band first model),
+  "refit" from the differences u_2 - u_1, y_2 - y_1 (docs/laws.md, "noilc").
 * **Re-identification.** From iteration 3 on, the model predicts the change of the output,
   Δy_k = y_k - y_{k-1} ≈ G Δu_k. Where the measured prediction error is above
   ``reidentify_error`` times |Δy_k| and above ``reidentify_floor`` (RMS over the iteration), the
@@ -161,14 +163,14 @@ class NoilcParams:
     first_update : "identify" (iteration 1 → 2 is a norm-optimal step on a model identified from
         iteration 1 itself) or "p-type" (a P-type step ``first_step_gain`` e_1(t+1)).
     first_step_gain : P-type gain of the step of a joint without a model, in (0, 1].
-    first_highpass : None (the first model is fitted over the whole band) or the cut-off
-        (fraction of Nyquist, in (0, 1)) of a high-pass above which it is fitted (the dither's
-        band; the trajectory's own response, below, enters with a small weight).
-    second_model : the model of the updates from iteration 2 on: "highpass" (every joint
-        identified again from iteration 1, above ``ITERATION_HIGHPASS``, where the dither
-        determines it), "keep" (iteration 1's model stays) or "refit" (identified again from the
-        differences u_2 - u_1, y_2 - y_1). From iteration 3 on, each is re-identified where its
-        prediction degrades.
+    first_highpass : the cut-off (fraction of Nyquist, in (0, 1)) of the high-pass above which
+        iteration 1's model is fitted (the dither's band; the trajectory's own response, below,
+        enters with a small weight), or None for the whole band.
+    second_model : the model of the updates from iteration 2 on: "keep" (iteration 1's model
+        stays), "highpass" (every joint identified again from iteration 1, above
+        ``ITERATION_HIGHPASS``: for a whole-band first model) or "refit" (identified again from
+        the differences u_2 - u_1, y_2 - y_1). From iteration 3 on, each is re-identified where
+        its prediction degrades.
     min_excitation : RMS input change (rad) below which data do not identify a joint, > 0.
     reidentify_error : relative prediction error of Δy above which a joint is re-identified, > 0.
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
@@ -188,8 +190,8 @@ class NoilcParams:
     dither_seed: int = 0
     first_update: FirstUpdate = "identify"
     first_step_gain: JointValue = 0.5
-    first_highpass: float | None = None
-    second_model: SecondModel = "highpass"
+    first_highpass: float | None = ITERATION_HIGHPASS
+    second_model: SecondModel = "keep"
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
