@@ -2,7 +2,7 @@
 
 Usage::
 
-    kst-experiments table-i [--seeds N] [--iterations K] [--phi1 X] [--json FILE]
+    kst-experiments table-i [--seeds N] [--iterations K] [--phi1 X | --phi1-per-joint] [--json FILE]
         [--workers W] [--samples T] [--work-dir DIR] [--config FILE]
         [--patient NAME] [--realism ideal|lab|clinic] [--servo shaped|raw] [--sim-config FILE]
 
@@ -40,6 +40,7 @@ from numpy.typing import NDArray
 from controller.config import load_config
 from experiments.engines import run_all
 from experiments.paper_gain import (
+    decay_contraction,
     implied_phi1,
     learning_gain,
     paper_contraction,
@@ -53,7 +54,15 @@ from experiments.variants import VARIANTS, Variant
 from fake_robot.patient import PATIENT_PRESETS
 from fake_robot.realism import REALISM_LEVELS
 
-__all__ = ["DOCUMENT_FORMAT", "VARIANT", "TableI", "joint_vector_rate", "main", "table_i"]
+__all__ = [
+    "DOCUMENT_FORMAT",
+    "VARIANT",
+    "TableI",
+    "joint_vector_rate",
+    "main",
+    "per_joint_phi1",
+    "table_i",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -92,6 +101,20 @@ def joint_vector_rate(y: FloatArray, y_d: FloatArray) -> FloatArray:
     """
     norm = np.linalg.norm(y_d, axis=1)[None, :, None]
     return np.asarray(np.max(np.abs(y - y_d[None]) / norm, axis=1), dtype=np.float64)
+
+
+def per_joint_phi1(params: Mapping[str, Any]) -> tuple[float, ...]:
+    """MFAILC's φ̂1 per joint that gives each joint of Table I's circle its own decay.
+
+    φ̂1_j = :func:`~experiments.paper_gain.implied_phi1` of that joint's
+    :func:`~experiments.paper_gain.decay_contraction` at the variant's ρ and λ: seven numbers
+    fitted to the paper, the test of whether per-joint gains are what the simulator lacks
+    (docs/fake-robot-physics.md, "Calibration against Table I").
+    """
+    rho, lam = float(params["rho"]), float(params["lam"])
+    return tuple(
+        implied_phi1(decay_contraction(TABLE_I[TASK][joint]), rho, lam) for joint in JOINTS
+    )
 
 
 class TableI:
@@ -194,7 +217,11 @@ def table_i(
     matches = table.decay_matches()
     by_norm = table.rate_by_norm
     norm_matches = table.decay_matches(by_norm)
-    phi1 = float(params["phi1"])
+    phi1 = np.asarray(params["phi1"], dtype=np.float64)
+    gain = [
+        learning_gain(float(phi), float(params["rho"]), float(params["lam"]))
+        for phi in np.atleast_1d(phi1)
+    ]
     return {
         "format": DOCUMENT_FORMAT,
         "law": variant.law,
@@ -202,7 +229,7 @@ def table_i(
         "params": params,
         "fit": {
             "paper_contraction": paper_contraction(TASK),
-            "learning_gain": learning_gain(phi1, float(params["rho"]), float(params["lam"])),
+            "learning_gain": gain[0] if phi1.ndim == 0 else gain,
             "paper_decay_contraction": paper_decay_contraction(TASK),
             "phi1_for_paper_decay": implied_phi1(
                 paper_decay_contraction(TASK), float(params["rho"]), float(params["lam"])
@@ -238,14 +265,21 @@ def table_i(
     }
 
 
+def _number(value: float | Sequence[float], spec: str = "g") -> str:
+    """One value, or a per-joint list of them, for the terminal."""
+    if isinstance(value, int | float):
+        return format(value, spec)
+    return "[" + " ".join(format(v, spec) for v in value) + "]"
+
+
 def render(doc: Mapping[str, Any]) -> str:
     """The document as the tables printed on the terminal."""
     shown = list(doc[TASK]["A1"])
     later = shown[1:]
     lines = [
         f"Table I, {TASK}, {doc['variant']} ({doc['law']}: "
-        + ", ".join(f"{key} {value:g}" for key, value in doc["params"].items())
-        + f"; gain L = {doc['fit']['learning_gain']:.4f}, paper's decay "
+        + ", ".join(f"{key} {_number(value)}" for key, value in doc["params"].items())
+        + f"; gain L = {_number(doc['fit']['learning_gain'], '.4f')}, paper's decay "
         f"{doc['fit']['paper_contraction']:.4f} per iteration)",
         f"median over seeds {doc['settings']['seeds']}, patient {doc['settings']['patient']}, "
         f"rate floor {doc['settings']['rate_floor_rad']:g} rad",
@@ -314,6 +348,11 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--phi1", type=float, help=f"MFAILC's phi1 (default {VARIANTS[VARIANT].params['phi1']})"
     )
+    parser.add_argument(
+        "--phi1-per-joint",
+        action="store_true",
+        help="phi1 per joint fitted to each joint's decay in Table I (a fit, for the calibration)",
+    )
     parser.add_argument("--json", type=Path, help="write the document here")
     parser.add_argument("--workers", type=int, default=2, help="parallel runs (default 2)")
     parser.add_argument("--samples", type=int, help="use only the first T samples of the circle")
@@ -345,6 +384,8 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.seeds < 1 or args.workers < 1 or args.iterations < TABLE_ITERATIONS[0]:
         parser.error("--seeds and --workers must be positive, --iterations at least 5")
+    if args.phi1 is not None and args.phi1_per_joint:
+        parser.error("--phi1 and --phi1-per-joint exclude each other")
     if args.samples is not None and args.samples < 30:
         parser.error("--samples must be at least 30")
     return args
@@ -358,6 +399,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.phi1 is not None:
         variant = replace(
             variant, name=f"{VARIANT}_{args.phi1:g}", params={**variant.params, "phi1": args.phi1}
+        )
+    if args.phi1_per_joint:
+        variant = replace(
+            variant,
+            name=f"{VARIANT}_per_joint",
+            params={**variant.params, "phi1": per_joint_phi1(variant.params)},
         )
     rate_floor = load_config(args.config).safety.rate_floor_rad
     simulator_args: tuple[str, ...] = ()

@@ -89,6 +89,17 @@ def test_no_single_geometric_decay_matches_more_than_4_joints_of_table_i() -> No
     assert best.max() == pytest.approx(0.9148, abs=2e-4)
 
 
+def test_per_joint_phi1_gives_each_joint_its_decay_in_table_i() -> None:
+    params = VARIANTS[table_i.VARIANT].params
+    phi1 = table_i.per_joint_phi1(params)
+    assert len(phi1) == 7
+    for joint, phi in zip(JOINTS, phi1, strict=True):
+        gain = learning_gain(phi, rho=float(params["rho"]), lam=float(params["lam"]))
+        assert 1.0 - gain == pytest.approx(decay_contraction(TABLE_I["circle"][joint]), rel=1e-12)
+    # A4 decays slowest in the paper, so it gets the largest phi1 (the smallest gain)
+    assert max(phi1) == phi1[JOINTS.index("A4")]
+
+
 def test_joint_vector_rate_divides_by_the_norm_of_the_desired_joints() -> None:
     y_d = np.array([[3.0, 4.0, 0, 0, 0, 0, 0], [0.0, 1.0, 0, 0, 0, 0, 0]])
     y = y_d[None] + np.array([[[0.5, 0, 0, 0, 0, 0, 0], [0.2, 0, 0, 0, 0, 0, -0.3]]])
