@@ -20,9 +20,9 @@ port, then:
 
 3. Lateness of a 30 Hz ``servo.step`` loop on absolute deadlines (tick k is due at
    ``t0 + k / 30``; the loop sleeps until the deadline, never ``sleep(period)`` after work)
-   against a realtime-clock server: how late each tick woke (p50, p99, max), the round trip of
-   its step, and how many ticks overran into the next one; once on the default loop, once on
-   uvloop.
+   against a realtime-clock server with the ideal robot (no simulated transport delay): how late
+   each tick woke (p50, p99, max), the round trip of its step, and how many ticks overran into
+   the next one; once on the default loop, once on uvloop.
 
 Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 1000] [--rounds 15]``.
 """
@@ -55,11 +55,11 @@ _LISTENING = "kst-fake-robot listening on "
 
 
 @contextmanager
-def simulator(clock: str) -> Iterator[int]:
+def simulator(clock: str, realism: str = "lab") -> Iterator[int]:
     """Run ``python -m fake_robot`` with a kinematic arm; yield its port."""
     command = [sys.executable, "-m", "fake_robot", "--port", "0", "--arm", "kinematic"]
     process = subprocess.Popen(
-        [*command, "--clock", clock],
+        [*command, "--clock", clock, "--realism", realism],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -273,7 +273,12 @@ def percentile(values: list[float], p: float) -> float:
 def measure_lateness(
     seconds: float, loop_name: str, loop_factory: Callable[[], asyncio.AbstractEventLoop]
 ) -> None:
-    with simulator("realtime") as port, asyncio.Runner(loop_factory=loop_factory) as runner:
+    # The ideal robot: on the realtime clock the lab level waits out a simulated 3 ms transport
+    # delay plus jitter per sample, which is the simulated cabinet's time, not the client's.
+    with (
+        simulator("realtime", "ideal") as port,
+        asyncio.Runner(loop_factory=loop_factory) as runner,
+    ):
         lateness, round_trips, overruns = runner.run(paced_loop(port, seconds))
     ms = 1e3
     print(
