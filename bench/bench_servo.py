@@ -15,13 +15,14 @@ port, then:
 
 2. The same three clients against a minimal constant-reply server (a forked blocking-socket
    process), so that the clients' own cost is not hidden by the simulator's; the client CPU
-   time per round trip is printed as well.
+   time per round trip is printed as well, and the Python and C function calls each client
+   makes per round trip (counted with ``sys.setprofile``, so unaffected by the machine's load).
 
 3. Lateness of a 30 Hz ``servo.step`` loop on absolute deadlines (tick k is due at
    ``t0 + k / 30``; the loop sleeps until the deadline, never ``sleep(period)`` after work)
-   against a realtime-clock server: how late each tick woke (p50, p99, max), the round trip of
-   its step, and how many ticks overran into the next one; once on the default loop, once on
-   uvloop.
+   against a realtime-clock server with the ideal robot (no simulated transport delay): how late
+   each tick woke (p50, p99, max), the round trip of its step, and how many ticks overran into
+   the next one; once on the default loop, once on uvloop.
 
 Run: ``.venv/bin/python bench/bench_servo.py [--seconds 60] [--round-trips 1000] [--rounds 15]``.
 """
@@ -39,6 +40,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from types import FrameType
 
 import numpy as np
 import uvloop
@@ -53,11 +55,11 @@ _LISTENING = "kst-fake-robot listening on "
 
 
 @contextmanager
-def simulator(clock: str) -> Iterator[int]:
+def simulator(clock: str, realism: str = "lab") -> Iterator[int]:
     """Run ``python -m fake_robot`` with a kinematic arm; yield its port."""
     command = [sys.executable, "-m", "fake_robot", "--port", "0", "--arm", "kinematic"]
     process = subprocess.Popen(
-        [*command, "--clock", clock],
+        [*command, "--clock", clock, "--realism", realism],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -195,6 +197,41 @@ def compare_round_trips(title: str, port: int, n: int, rounds: int) -> None:
         )
 
 
+def count_calls(port: int, n: int) -> None:
+    """Print the Python and C function calls per round trip of each client.
+
+    Counted with ``sys.setprofile`` over a run of ``2 n`` and one of ``n`` round trips; their
+    difference divided by ``n`` is the count per round trip, without the session's start and
+    stop. A Python call includes every resumption of a coroutine.
+    """
+    clients: dict[str, Callable[[list[np.ndarray]], object]] = {
+        "blocking": lambda qs: blocking_round_trips(port, qs),
+        "kstpy/asyncio": lambda qs: run_on(asyncio.new_event_loop, port, qs),
+        "kstpy/uvloop": lambda qs: run_on(uvloop.new_event_loop, port, qs),
+    }
+    print(f"calls per jpJP_ round trip, minimal constant server ({n} round trips):")
+    for name, client in clients.items():
+        counted = []
+        for size in (2 * n, n):
+            counts = {"call": 0, "c_call": 0}
+
+            def profile(
+                frame: FrameType, event: str, arg: object, counts: dict[str, int] = counts
+            ) -> None:
+                if event in counts:
+                    counts[event] += 1
+
+            qs = targets(size)
+            sys.setprofile(profile)
+            try:
+                client(qs)
+            finally:
+                sys.setprofile(None)
+            counted.append(counts)
+        python, c = ((counted[0][k] - counted[1][k]) / n for k in ("call", "c_call"))
+        print(f"  {name:14s} Python {python:5.1f}, C {c:5.1f}")
+
+
 # --- 30 Hz lateness -----------------------------------------------------------------
 
 
@@ -236,7 +273,12 @@ def percentile(values: list[float], p: float) -> float:
 def measure_lateness(
     seconds: float, loop_name: str, loop_factory: Callable[[], asyncio.AbstractEventLoop]
 ) -> None:
-    with simulator("realtime") as port, asyncio.Runner(loop_factory=loop_factory) as runner:
+    # The ideal robot: on the realtime clock the lab level waits out a simulated 3 ms transport
+    # delay plus jitter per sample, which is the simulated cabinet's time, not the client's.
+    with (
+        simulator("realtime", "ideal") as port,
+        asyncio.Runner(loop_factory=loop_factory) as runner,
+    ):
         lateness, round_trips, overruns = runner.run(paced_loop(port, seconds))
     ms = 1e3
     print(
@@ -266,6 +308,7 @@ def main() -> None:
         compare_round_trips("lockstep simulator", port, args.round_trips, args.rounds)
     with constant_server() as port:
         compare_round_trips("minimal constant server", port, args.round_trips, args.rounds)
+        count_calls(port, args.round_trips)
     if args.seconds > 0:
         for name, factory in (
             ("asyncio", asyncio.new_event_loop),
