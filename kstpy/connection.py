@@ -216,8 +216,7 @@ class Connection(asyncio.BufferedProtocol):
         KstStateError
             The connection had already failed or closed.
         """
-        loop = self._loop
-        deadline = loop.time() + timeout
+        deadline = self._loop.time() + timeout
         if self._state is _IDLE:
             self._state = _BUSY
         else:
@@ -228,8 +227,62 @@ class Connection(asyncio.BufferedProtocol):
             except BaseException:
                 self._release()
                 raise
-        # _begin() and _read_line() inlined: this is the servo hot path. Owning the slot means
-        # the connection is open (a failure since would have raised at the await).
+        waiter = self._write_request(line, deadline)
+        try:
+            return await waiter
+        except asyncio.CancelledError:
+            self.abandon(waiter)
+            raise
+
+    def request_now(self, line: bytes, timeout: float) -> asyncio.Future[str] | None:
+        """Send one request line at once if the connection is free; return its reply's future.
+
+        The servo steps' path: :meth:`request` without a precondition and without its
+        coroutine. Returns ``None``, having sent nothing, unless the connection is ``IDLE``;
+        then call :meth:`request`. The future completes as :meth:`request` does (with the reply
+        line or its typed error); await it at once, and if the awaiting task is cancelled, call
+        :meth:`abandon` with it.
+
+        Parameters
+        ----------
+        line : bytes
+            The request, LF-terminated.
+        timeout : float, s
+            Deadline for the reply.
+        """
+        if self._state is not _IDLE:
+            return None
+        self._state = _BUSY
+        # _write_request() inlined (a Python call less per servo step).
+        transport = self._transport
+        assert transport is not None
+        self._inflight = line
+        self._expected = 1
+        self._one_shot = True
+        try:
+            transport.write(line)
+        except BaseException:
+            self._release()
+            raise
+        loop = self._loop
+        waiter: asyncio.Future[str] = asyncio.Future(loop=loop)
+        self._line_waiter = waiter
+        deadline = loop.time() + timeout  # after the write: the server is already at work
+        self._reply_deadline = deadline
+        if deadline < self._watchdog_when:
+            self._arm_watchdog(deadline)
+        return waiter
+
+    def abandon(self, waiter: asyncio.Future[str]) -> None:
+        """The task awaiting ``waiter`` was cancelled: if the request is still unanswered, fail.
+
+        Its reply will still come, and must not be taken for another request's.
+        """
+        if waiter.cancelled():
+            self._cancelled_in_flight()
+
+    def _write_request(self, line: bytes, deadline: float) -> asyncio.Future[str]:
+        # The slot is owned, so the connection is open (a failure since would have raised).
         transport = self._transport
         assert transport is not None
         self._inflight = line
@@ -241,17 +294,12 @@ class Connection(asyncio.BufferedProtocol):
             self._release()
             raise
         # A plain future, built directly: the default loop's create_future() is a Python call.
-        waiter: asyncio.Future[str] = asyncio.Future(loop=loop)
+        waiter: asyncio.Future[str] = asyncio.Future(loop=self._loop)
         self._line_waiter = waiter
         self._reply_deadline = deadline
         if deadline < self._watchdog_when:
             self._arm_watchdog(deadline)
-        try:
-            return await waiter
-        except asyncio.CancelledError:
-            if waiter.cancelled():  # the request is on the wire and its reply will come
-                self._cancelled_in_flight()
-            raise
+        return waiter
 
     def transaction(self, timeout: float, precondition: Precondition | None = None) -> Transaction:
         """Own the connection for several exchanges, as one atomic sequence.

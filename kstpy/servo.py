@@ -354,10 +354,23 @@ class JointServo(ServoSession):
     @sends("jpJP_")
     async def step(self, q: ArrayLike, *, timeout: float | None = None) -> NDArray[np.float64]:
         """``jpJP_``: send the target, return the measured joint angles, shape (7,), rad."""
-        # _values() and parse_reply_values() inlined: this is the servo hot path.
+        # The servo hot path: joint_values() and parse_reply_values() inlined, and, while the
+        # connection is free, Connection.request_now() instead of the request() coroutine (the
+        # precondition, an open session, checked here: nothing can intervene before the write).
         t = self._timeout if timeout is None else timeout
         connection = self._connection
-        reply = await connection.request(build("jpJP_", joint_values(q)), t, self._require_active)
+        target = np.asarray(q, dtype=float)
+        if target.shape != (_N_JOINTS,):
+            raise ValueError(f"q must have shape (7,), got {target.shape}")
+        line = build("jpJP_", target.tolist())
+        if self._active and (waiter := connection.request_now(line, t)) is not None:
+            try:
+                reply = await waiter
+            except asyncio.CancelledError:
+                connection.abandon(waiter)
+                raise
+        else:
+            reply = await connection.request(line, t, self._require_active)
         try:
             return np.array(parse_values(reply, _STEP_COUNT))
         except KstProtocolError as error:

@@ -14,6 +14,7 @@ from proxy import Reply, ScriptedServer, table_responder
 
 import kstpy
 from kstpy import Pose
+from kstpy.connection import ConnectionState
 from kstpy.errors import KstProtocolError, KstRefusedError, KstStateError
 from kstpy.kinematics_frames import FLANGE
 
@@ -55,6 +56,35 @@ async def test_step_sends_jpjp_and_returns_the_measured_joints(
         q = await servo.step(Q)
     assert q.tolist() == JOINTS
     assert server.received[1] == "jpJP_" + Q_WIRE
+
+
+async def test_cancelling_a_step_in_flight_fails_the_connection(server: ScriptedServer) -> None:
+    # The step's own path (Connection.request_now): the late reply must not be taken for the
+    # next request's, so the connection fails, as for any call cancelled on the wire.
+    line = ("_".join(map(repr, JOINTS)) + "_\n").encode()
+    server.responder = table_responder({"jpJP_": [(0.5, line)]})
+    robot = await kstpy.connect("127.0.0.1", server.port, timeout=2.0, settle_time=0.0)
+    servo = await robot.direct_servo_joints().start()
+    step = asyncio.ensure_future(servo.step(Q))
+    await asyncio.sleep(0.05)
+    step.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await step
+    assert robot.connection.state is ConnectionState.FAILED
+    with pytest.raises(KstStateError):
+        await servo.step(Q)
+    await robot.close()
+
+
+async def test_steps_issued_together_go_out_one_after_the_other(
+    server: ScriptedServer, robot: kstpy.Robot
+) -> None:
+    # The first owns the free connection; the others wait for it in order (Connection.request).
+    async with robot.direct_servo_joints() as servo:
+        replies = await asyncio.gather(*(servo.step(Q + k) for k in range(3)))
+    assert [r.tolist() for r in replies] == [JOINTS] * 3
+    wire = [f"jpJP_{'_'.join(repr(v) for v in (Q + k).tolist())}_" for k in range(3)]
+    assert server.received[1:4] == wire
 
 
 async def test_every_joint_feedback_variant(server: ScriptedServer, robot: kstpy.Robot) -> None:
