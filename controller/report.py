@@ -15,10 +15,11 @@ and writes into ``DIR``:
     The per-joint table: first and last iteration's max error, its reduction, RMS error,
     eq. (46) rate, and the range of motion measured and desired [deg].
 
-The daemon draws the same convergence plot into the run's folder after every iteration
-(:func:`write_convergence_plot`, called off the control loop). Plots use matplotlib's
-object API with the Agg canvas (no pyplot state), so drawing in a worker thread is safe.
-Human-facing numbers are in degrees; the exports keep radians.
+The daemon keeps the same convergence plot up to date in the run's folder
+(:class:`ConvergencePlotter`): after every iteration it asks for a new one and goes straight on
+to the next iteration, while one worker thread draws. Plots use matplotlib's object API with the
+Agg canvas (no pyplot state), so drawing in a worker thread is safe. Human-facing numbers are in
+degrees; the exports keep radians.
 """
 
 from __future__ import annotations
@@ -29,7 +30,10 @@ import html
 import io
 import os
 import secrets
-from collections.abc import Sequence
+import threading
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -37,12 +41,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.log import get_logger
 from controller.movement_metrics import MovementMetrics, measure_movement
 from controller.store import IterationRecord, Run
 from kstpy.models import RobotModel, load_model
 
 __all__ = [
     "CONVERGENCE_PNG",
+    "ConvergencePlotter",
     "ReportResult",
     "convergence_png",
     "joint_table",
@@ -54,6 +60,8 @@ CONVERGENCE_PNG = "convergence.png"
 """Name of the plot the daemon keeps up to date in each run's folder."""
 
 JOINTS = tuple(f"A{j}" for j in range(1, 8))
+
+log = get_logger("controller.report")
 
 
 @dataclass(frozen=True)
@@ -155,9 +163,14 @@ def _figure_png(run: Run, view: _RunView) -> bytes:
 
 
 def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path``, fsync it, and move it into place: a
+    reader (or a crash) sees the old file or the new one, never part of one."""
     temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
     try:
-        temporary.write_bytes(data)
+        with temporary.open("wb") as file:
+            file.write(data)
+            file.flush()
+            os.fsync(file.fileno())
         os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
@@ -166,8 +179,8 @@ def _write_atomic(path: Path, data: bytes) -> None:
 def write_convergence_plot(run: Run) -> Path:
     """Draw the convergence plot of every completed iteration into the run's folder.
 
-    The daemon calls this after each iteration, in a worker thread. The file is replaced
-    atomically, so a reader never sees half a PNG.
+    The daemon calls this through :class:`ConvergencePlotter`, in its worker thread. The file
+    is replaced atomically, so a reader never sees half a PNG.
 
     Returns
     -------
@@ -177,6 +190,87 @@ def write_convergence_plot(run: Run) -> Path:
     path = run.path / CONVERGENCE_PNG
     _write_atomic(path, convergence_png(run))
     return path
+
+
+class ConvergencePlotter:
+    """The daemon's convergence plots, drawn off the control path by one worker thread.
+
+    :meth:`request` returns at once: the next iteration never waits for a plot (drawing one
+    takes about a second, several on a loaded machine). At most one plot is drawn at a time;
+    requests that arrive meanwhile collapse into one, the latest, which is drawn when the
+    current plot is done, so after the last request the run's folder gets the plot of every
+    completed iteration. A plot that fails is logged (``report.plot_failed``) and never
+    reaches the run. Each plot replaces ``convergence.png`` atomically.
+
+    The worker thread starts at the first request, which the daemon makes between iterations,
+    outside the stream's real-time section: the thread keeps the normal scheduling policy.
+
+    Parameters
+    ----------
+    draw : callable, optional
+        ``draw(run) -> path`` writes one plot; :func:`write_convergence_plot` by default.
+    """
+
+    def __init__(self, draw: Callable[[Run], Path] = write_convergence_plot) -> None:
+        self._draw = draw
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="convergence-plot")
+        self._lock = threading.Lock()
+        self._pending: tuple[Run, int] | None = None
+        self._drawing = False
+        self._closed = False
+
+    def request(self, run: Run, k: int) -> None:
+        """Ask for the plot of ``run`` after its iteration ``k``; returns at once.
+
+        A request that is still waiting is replaced by this one; after :meth:`close` it is
+        ignored.
+        """
+        with self._lock:
+            if self._closed:
+                return
+            if self._pending is not None:
+                log.debug(
+                    "report.plot_superseded", run_id=self._pending[0].run_id, k=self._pending[1]
+                )
+            self._pending = (run, k)
+            if not self._drawing:
+                self._drawing = True
+                self._executor.submit(self._drain)
+
+    def _drain(self) -> None:
+        while True:
+            with self._lock:
+                if self._pending is None or self._closed:
+                    self._drawing = False
+                    return
+                run, k = self._pending
+                self._pending = None
+            started = time.monotonic()
+            try:
+                path = self._draw(run)
+            except Exception as exc:  # a plot must never stop a session
+                log.warning("report.plot_failed", run_id=run.run_id, k=k, error=str(exc))
+                continue
+            log.info(
+                "report.plot_written",
+                run_id=run.run_id,
+                k=k,
+                path=str(path),
+                seconds=round(time.monotonic() - started, 3),
+            )
+
+    def close(self) -> None:
+        """Finish the plot being drawn, skip the one waiting (logged), stop the thread.
+
+        Blocks until the current plot is written (call it off the event loop). Nothing partial
+        is left: a plot is either in place whole or not written.
+        """
+        with self._lock:
+            self._closed = True
+            skipped, self._pending = self._pending, None
+        if skipped is not None:
+            log.info("report.plot_skipped", run_id=skipped[0].run_id, k=skipped[1])
+        self._executor.shutdown(wait=True)
 
 
 def joint_table(

@@ -66,7 +66,7 @@ from controller.log import configure_logging, get_logger
 from controller.metrics import IterationMetrics, converged
 from controller.movement_metrics import MovementMetrics
 from controller.notify import SystemdNotifier
-from controller.report import write_convergence_plot
+from controller.report import ConvergencePlotter
 from controller.robot import Robot
 from controller.robot_link import RobotLink
 from controller.safety import SafetyLimits, SafetyViolation
@@ -140,6 +140,8 @@ class Daemon:
         """The id of the newest run when it could not be read: it blocks any resume."""
         self.link = RobotLink(config.robot, on_change=self._link_changed, check=self._check_model)
         """The one KST session (``robot.connect``: at-start or on-demand)."""
+        self.plots = ConvergencePlotter()
+        """Each run's ``convergence.png``, redrawn after every iteration off the control path."""
         self._probing = False
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
@@ -208,6 +210,7 @@ class Daemon:
             with contextlib.suppress(Exception):
                 await self._task
         await self.link.close()
+        await asyncio.to_thread(self.plots.close)  # the plot being drawn is finished
         self.telemetry.close()
         log.info("service.stopped")
 
@@ -538,21 +541,8 @@ class Daemon:
             overruns=int(data.timing["overruns"]),
         )
         self._notify_status()
-        await self._draw_convergence(run)
+        self.plots.request(run, k)  # drawn by its own thread; the next iteration does not wait
         return step.state
-
-    async def _draw_convergence(self, run: Run) -> None:
-        """Redraw the run's ``convergence.png`` in a worker thread, between iterations.
-
-        Not during streaming, so the drawing never competes with the 30 Hz loop; a failure is
-        logged and the run goes on.
-        """
-        try:
-            path = await asyncio.to_thread(write_convergence_plot, run)
-        except Exception as exc:  # a plot must never stop a session
-            log.warning("report.plot_failed", run_id=run.run_id, error=str(exc))
-            return
-        log.debug("report.plot_written", path=str(path))
 
     # --- helpers ---------------------------------------------------------------
 

@@ -91,14 +91,38 @@ class DaemonProcess:
         self.process.wait(10)
 
 
+# The real daemon, with its convergence plot made slower by a sleep before each drawing: the
+# fault that shows whether anything on the control path waits for a plot.
+_SLOW_PLOT_DAEMON = """
+import sys, time
+from controller import report, service
+draw = report.convergence_png
+def slow(run, records=None):
+    time.sleep({delay})
+    return draw(run, records)
+report.convergence_png = slow
+sys.exit(service.main())
+"""
+
+
 def start_daemon(
-    config: Path, log_path: Path, *, env: Mapping[str, str] | None = None, timeout: float = 30.0
+    config: Path,
+    log_path: Path,
+    *,
+    env: Mapping[str, str] | None = None,
+    timeout: float = 30.0,
+    plot_delay_s: float | None = None,
 ) -> DaemonProcess:
-    """Start ``python -m controller.service --config CONFIG`` and wait for its socket."""
+    """Start ``python -m controller.service --config CONFIG`` and wait for its socket.
+
+    ``plot_delay_s`` makes every convergence plot that much slower to draw."""
     socket = Path(yaml.safe_load(config.read_text())["service"]["socket"])
+    program = ["-m", "controller.service"]
+    if plot_delay_s is not None:
+        program = ["-c", _SLOW_PLOT_DAEMON.format(delay=float(plot_delay_s))]
     with log_path.open("a") as log:
         process = subprocess.Popen(
-            [sys.executable, "-m", "controller.service", "--config", str(config)],
+            [sys.executable, *program, "--config", str(config)],
             stdout=log,
             stderr=log,
             env={**os.environ, **(env or {})},

@@ -14,11 +14,13 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import matplotlib.image
 import numpy as np
 import pytest
 from conftest import SimulatorProcess, start_simulator_process
 from daemon_harness import DaemonProcess, kst_ctl, start_daemon, write_config
 
+from controller.report import CONVERGENCE_PNG
 from controller.store import RunStore
 
 SIM_ARGS = ("--clock", "lockstep", "--arm", "kinematic")
@@ -218,3 +220,35 @@ def test_unreachable_daemon_is_a_one_line_error(tmp_path: Path) -> None:
     assert result.returncode == 3
     assert result.stderr.startswith("kst-ctl: no daemon at")
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_iterations_do_not_wait_for_the_convergence_plot(
+    simulator: SimulatorProcess, tmp_path: Path
+) -> None:
+    """Each plot is made 4 s slower: the next iteration starts before the plot of the one
+    before is written, and a stop right after the run finishes the plot in flight, whole."""
+    config = write_config(tmp_path, simulator.port)
+    daemon = start_daemon(config, tmp_path / "controller.log", plot_delay_s=4.0)
+    try:
+        result = kst_ctl(daemon.socket, "--json", "run", "--iterations", "2", "--new", "--follow")
+        assert result.returncode == 0, result.stderr
+        run_id = daemon.status()["run_id"]
+    finally:
+        assert daemon.stop() == 0
+    events = [
+        (e["event"], e.get("k"))
+        for e in daemon.log_events()
+        if e["event"].startswith(("iteration.", "report.plot_", "service.stopped"))
+    ]
+    assert events.index(("iteration.started", 2)) < events.index(("report.plot_written", 1))
+    plots = [e for e in events if e[0].startswith("report.plot_")]
+    # the plot of iteration 2 was drawn after the first, or was still waiting at the stop
+    assert plots in (
+        [("report.plot_written", 1), ("report.plot_written", 2)],
+        [("report.plot_skipped", 2), ("report.plot_written", 1)],
+    )
+    assert events[-1] == ("service.stopped", None)
+    run_dir = RunStore(tmp_path / "state").open_run(run_id).path
+    image = matplotlib.image.imread(run_dir / CONVERGENCE_PNG)
+    assert image.shape[:2] == (400, 1000)
+    assert [p.name for p in run_dir.iterdir() if p.name.startswith(".")] == []
