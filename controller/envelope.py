@@ -269,17 +269,17 @@ class InteractionMonitor:
                 kind="interaction",
             )
         self.peak_torque = np.maximum(self.peak_torque, size)
-        ratio = size / limits.joint_torque_max
-        j = int(np.argmax(ratio))
-        if ratio[j] > 1.0:
-            raise SafetyViolation(
+        torque_max = limits.joint_torque_max
+        self._raise_over(
+            "interaction",
+            size / torque_max,
+            size,
+            torque_max,
+            lambda j: (
                 f"interaction: {self._names[j]} external torque {size[j]:.1f} N m over the "
-                f"patient's limit {limits.joint_torque_max[j]:.1f} N m",
-                joint=self._names[j],
-                kind="interaction",
-                value=float(size[j]),
-                limit=float(limits.joint_torque_max[j]),
-            )
+                f"patient's limit {torque_max[j]:.1f} N m"
+            ),
+        )
         if limits.flange_force_max is not None and self._flange_position is not None:
             force = float(np.linalg.norm(flange_force(torques, q, self._flange_position)))
             self.peak_force = max(self.peak_force, force)
@@ -297,16 +297,39 @@ class InteractionMonitor:
         oldest, middle, newest = self._history
         rate = (newest - oldest) / (2 * elapsed)
         rising = (newest > middle) & (middle > oldest) & (newest > limits.spasm_floor)
-        over = np.where(rising, rate / limits.spasm_rate, 0.0)
-        j = int(np.argmax(over))
-        if over[j] > 1.0:
-            raise SafetyViolation(
+        spasm_rate = limits.spasm_rate
+        self._raise_over(
+            "spasm",
+            np.where(rising, rate / spasm_rate, 0.0),
+            rate,
+            spasm_rate,
+            lambda j: (
                 f"spasm: {self._names[j]} external torque rising at {rate[j]:.0f} N m/s "
-                f"(limit {limits.spasm_rate[j]:.0f} N m/s), now {newest[j]:.1f} N m",
+                f"(limit {spasm_rate[j]:.0f} N m/s), now {newest[j]:.1f} N m"
+            ),
+        )
+
+    def _raise_over(
+        self,
+        kind: str,
+        ratio: FloatArray,
+        value: FloatArray,
+        limit: FloatArray,
+        message: Callable[[int], str],
+    ) -> None:
+        """Raise ``SafetyViolation(kind)`` for the joint furthest over its limit, if any.
+
+        ``ratio`` (7,) is each joint's value over its limit (> 1: over); ``value`` and ``limit``
+        (7,) are what the violation reports, in the check's unit.
+        """
+        j = int(np.argmax(ratio))
+        if ratio[j] > 1.0:
+            raise SafetyViolation(
+                message(j),
                 joint=self._names[j],
-                kind="spasm",
-                value=float(rate[j]),
-                limit=float(limits.spasm_rate[j]),
+                kind=kind,
+                value=float(value[j]),
+                limit=float(limit[j]),
             )
 
 

@@ -6,9 +6,11 @@
   server is closed at teardown.
 * ``fake_robot``: one such server with the defaults (lockstep clock, default behaviour).
 * ``raw_client``: a factory, ``await raw_client(port)``, of :class:`RawClient` connections.
-* ``fake_robot_process``: ``kst-fake-robot`` as a subprocess (``python -m fake_robot``,
-  kinematic arm, lockstep clock, ``--port 0``), a :class:`SimulatorProcess`; terminated at
-  teardown. :func:`start_simulator_process` starts one with other arguments.
+* ``simulator``: ``kst-fake-robot`` as a subprocess (``python -m fake_robot``, kinematic arm,
+  lockstep clock, ``--port 0``), a :class:`SimulatorProcess`; terminated at teardown.
+  :func:`start_simulator_process` starts one with other arguments.
+* ``daemon``: the real ``kst-controller`` on that simulator, the shipped ``sim.yaml`` with its
+  socket and store in the test's folder (:mod:`daemon_harness`); stopped at teardown.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 
 import pytest
+from daemon_harness import DaemonProcess, start_daemon, write_config
 
 from controller.simulator import SimulatorProcess, start_simulator
 from fake_robot.arm import KinematicArm
@@ -187,13 +190,22 @@ def start_simulator_process(
 
 
 @pytest.fixture
-def fake_robot_process(tmp_path: Path) -> Iterator[SimulatorProcess]:
+def simulator(tmp_path: Path) -> Iterator[SimulatorProcess]:
     """``kst-fake-robot --arm kinematic --clock lockstep --port 0`` as a subprocess."""
-    simulator = start_simulator_process(
+    process = start_simulator_process(
         "--arm", "kinematic", "--clock", "lockstep", stderr_path=tmp_path / "simulator.log"
     )
-    yield simulator
-    simulator.stop()
+    yield process
+    process.stop()
+
+
+@pytest.fixture
+def daemon(tmp_path: Path, simulator: SimulatorProcess) -> Iterator[DaemonProcess]:
+    """``kst-controller`` on ``simulator``, with its socket, store and log in ``tmp_path``."""
+    process = start_daemon(write_config(tmp_path, simulator.port), tmp_path / "controller.log")
+    yield process
+    if process.process.poll() is None:
+        process.stop()
 
 
 def reply_numbers(reply: bytes) -> list[float]:

@@ -14,32 +14,12 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
-import pytest
-from conftest import SimulatorProcess, start_simulator_process
-from daemon_harness import DaemonProcess, kst_ctl, start_daemon, write_config
+from daemon_harness import DaemonProcess, kst_ctl
 
 from controller import cli
 from controller.store import RunStore
-
-SIM_ARGS = ("--clock", "lockstep", "--arm", "kinematic")
-
-
-@pytest.fixture
-def simulator(tmp_path: Path) -> Iterator[SimulatorProcess]:
-    sim = start_simulator_process(*SIM_ARGS, stderr_path=tmp_path / "simulator.log")
-    yield sim
-    sim.stop()
-
-
-@pytest.fixture
-def daemon(tmp_path: Path, simulator: SimulatorProcess) -> Iterator[DaemonProcess]:
-    process = start_daemon(write_config(tmp_path, simulator.port), tmp_path / "controller.log")
-    yield process
-    if process.process.poll() is None:
-        process.stop()
 
 
 def _ctl_process(socket: Path, *args: str) -> subprocess.Popen[str]:

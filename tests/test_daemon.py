@@ -11,7 +11,6 @@ import json
 import socket
 import stat
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import matplotlib.image
@@ -24,22 +23,6 @@ from controller.report import CONVERGENCE_PNG
 from controller.store import RunStore
 
 SIM_ARGS = ("--clock", "lockstep", "--arm", "kinematic")
-
-
-@pytest.fixture
-def simulator(tmp_path: Path) -> Iterator[SimulatorProcess]:
-    sim = start_simulator_process(*SIM_ARGS, stderr_path=tmp_path / "simulator.log")
-    yield sim
-    sim.stop()
-
-
-@pytest.fixture
-def daemon(tmp_path: Path, simulator: SimulatorProcess) -> Iterator[DaemonProcess]:
-    config = write_config(tmp_path, simulator.port)
-    process = start_daemon(config, tmp_path / "controller.log")
-    yield process
-    if process.process.poll() is None:
-        process.stop()
 
 
 def running_in(daemon: DaemonProcess, *, iteration: int, tick: int = 50) -> dict[str, object]:
