@@ -76,6 +76,18 @@ class DaemonProcess:
                 events.append(json.loads(line))
         return events
 
+    def wait_for_event(self, event: str, *, timeout: float = 60.0, **fields: Any) -> dict[str, Any]:
+        """Wait until the daemon has logged ``event`` with ``fields``; fail the test after
+        ``timeout`` s. Work done off the control path (the convergence plot) is awaited so."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for entry in self.log_events():
+                if entry["event"] == event and all(entry.get(k) == v for k, v in fields.items()):
+                    return entry
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {event} {fields} logged\n{self.log()}")
+            time.sleep(0.05)
+
     def log(self) -> str:
         return self.log_path.read_text()
 

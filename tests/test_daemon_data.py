@@ -69,6 +69,7 @@ def test_a_run_records_subject_movement_plot_and_one_recording(
     record = run.read_iteration(2)
     assert record.movement is not None
     assert record.movement.sparc == pytest.approx(movement["sparc"])
+    daemon.wait_for_event("report.plot_written", run_id=run_id, k=2)  # drawn off the control path
     assert (run.path / CONVERGENCE_PNG).read_bytes().startswith(b"\x89PNG")
 
     assert daemon.stop() == 0  # closes the recording
