@@ -41,7 +41,7 @@ import numpy as np
 from controller.config import load_config
 from controller.metrics import iteration_metrics
 from experiments.provenance import git_commit
-from experiments.rendering import document, markdown, to_json
+from experiments.rendering import comparison_markdown, document, markdown, to_json
 from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, run
 from experiments.statistics import Summaries, summarise, worst_floors
 from experiments.variants import (
@@ -88,8 +88,9 @@ def _specs(args: argparse.Namespace, variants: Mapping[str, Variant]) -> list[Ru
         for variant in variants.values()
         for seed in range(args.seeds)
     ]
-    # the longer trajectory first, so the two workers finish together
-    return sorted(specs, key=lambda s: s.trajectory != "circle")
+    # seed by seed, so that a run cut short holds every variant and task at its first seeds;
+    # within a seed the longer trajectory first, so that parallel workers finish together
+    return sorted(specs, key=lambda s: (s.seed, s.trajectory != "circle"))
 
 
 def _recorded(spec: RunSpec) -> bool:
@@ -131,11 +132,7 @@ def _run_all(specs: Sequence[RunSpec], workers: int, reuse: bool) -> None:
                 else "no iteration"
             )
             note = f", ABORTED {record.aborted}" if record.aborted else ""
-            shift = f", shift {record.shift}" + (
-                f" (identified, confidence {record.delay_confidence:.2f})"
-                if record.delay is not None
-                else ""
-            )
+            shift = f", shift {record.shift}"
             print(
                 f"[{done}/{len(specs)}] {spec.trajectory} {spec.variant.name} seed {spec.seed}: "
                 f"{worst}{shift}{note}; {record.wall_time_s:.0f} s "
@@ -235,16 +232,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         run_file.write_text(json.dumps(run_info, indent=1) + "\n")
     run_time = run_info.get("run_time_s")
-    records = [RunRecord.load(spec.path) for spec in specs]
+    # --render-only renders the records there are (a variant may have run fewer seeds)
+    records = [
+        RunRecord.load(spec.path) for spec in specs if not args.render_only or spec.path.is_file()
+    ]
     summaries: Summaries = {}
     for trajectory in args.trajectories:
-        summaries[trajectory] = {
-            name: summarise(
-                [r for r in records if r.trajectory == trajectory and r.variant == name],
-                rate_floor,
-            )
-            for name in variants
-        }
+        summaries[trajectory] = {}
+        for name in variants:
+            runs = [r for r in records if r.trajectory == trajectory and r.variant == name]
+            if runs:
+                summaries[trajectory][name] = summarise(
+                    runs, rate_floor, config.safety.predicted_growth_margin
+                )
     seeds = list(range(args.seeds))
     settings = {
         "command": run_info.get("command"),
@@ -264,7 +264,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "run_cpu_s": round(sum(r.wall_time_s for r in records), 1),
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tables.md").write_text(markdown(summaries, variants, seeds, rate_floor, PATIENT))
+    (args.out / "tables.md").write_text(
+        comparison_markdown(summaries, variants)
+        + "\n"
+        + markdown(summaries, variants, seeds, rate_floor, PATIENT)
+    )
     doc = document(records, summaries, variants, settings, rate_floor)
     (args.out / "tables.json").write_text(to_json(doc))
     print((args.out / "tables.md").read_text())
