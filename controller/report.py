@@ -17,9 +17,8 @@ and writes into ``DIR``:
 
 The daemon keeps the same convergence plot up to date in the run's folder
 (:class:`ConvergencePlotter`): after every iteration it asks for a new one and goes straight on
-to the next iteration, while one worker thread draws. Plots use matplotlib's object API with the
-Agg canvas (no pyplot state), so drawing in a worker thread is safe. Human-facing numbers are in
-degrees; the exports keep radians.
+to the next iteration, while another process draws. Plots use matplotlib's object API with the
+Agg canvas (no pyplot state). Human-facing numbers are in degrees; the exports keep radians.
 """
 
 from __future__ import annotations
@@ -28,13 +27,16 @@ import base64
 import csv
 import html
 import io
+import json
 import os
 import secrets
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -48,13 +50,19 @@ from kstpy.models import RobotModel, load_model
 
 __all__ = [
     "CONVERGENCE_PNG",
+    "ConvergenceData",
     "ConvergencePlotter",
+    "PlotSkipped",
     "ReportResult",
+    "convergence_data",
     "convergence_png",
     "joint_table",
+    "render_convergence",
     "write_convergence_plot",
     "write_report",
 ]
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 CONVERGENCE_PNG = "convergence.png"
 """Name of the plot the daemon keeps up to date in each run's folder."""
@@ -110,17 +118,54 @@ def _records(run: Run) -> list[IterationRecord]:
     return [run.read_iteration(k) for k in run.completed_iterations()]
 
 
+@dataclass(frozen=True)
+class ConvergenceData:
+    """What the convergence plot shows of a run: a few numbers per iteration, small enough to be
+    handed to another process to draw."""
+
+    title: str
+    ks: tuple[int, ...]
+    """Iteration numbers, ascending."""
+    max_abs_error_deg: tuple[tuple[float, ...], ...]
+    """Max |e| per iteration and joint, (K, 7), deg."""
+    sparc: tuple[float, ...]
+    ldlj: tuple[float, ...]
+    """Smoothness of the measured movement per iteration."""
+    desired_sparc: float
+    desired_ldlj: float
+
+
+def _data(run: Run, view: _RunView) -> ConvergenceData:
+    return ConvergenceData(
+        title=run.run_id,
+        ks=tuple(r.k for r in view.records),
+        max_abs_error_deg=tuple(
+            tuple(np.rad2deg(r.metrics.max_abs_error_rad).tolist()) for r in view.records
+        ),
+        sparc=tuple(m.sparc for m in view.movements),
+        ldlj=tuple(m.ldlj for m in view.movements),
+        desired_sparc=view.desired.sparc,
+        desired_ldlj=view.desired.ldlj,
+    )
+
+
+def convergence_data(run: Run, records: Sequence[IterationRecord] | None = None) -> ConvergenceData:
+    """Gather what the convergence plot of ``run`` shows (every completed iteration by default)."""
+    chosen = list(records) if records is not None else _records(run)
+    return _data(run, _view(run, chosen))
+
+
 def convergence_png(run: Run, records: Sequence[IterationRecord] | None = None) -> bytes:
-    """The convergence plot of a run as PNG bytes.
+    """The convergence plot of a run as PNG bytes (:func:`render_convergence`)."""
+    return render_convergence(convergence_data(run, records))
+
+
+def render_convergence(data: ConvergenceData) -> bytes:
+    """Draw the convergence plot as PNG bytes.
 
     Left: max |e| per joint and iteration [deg], log scale. Right: SPARC and LDLJ of the
     measured movement per iteration, with the desired movement's values dashed.
     """
-    chosen = list(records) if records is not None else _records(run)
-    return _figure_png(run, _view(run, chosen))
-
-
-def _figure_png(run: Run, view: _RunView) -> bytes:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.ticker import MaxNLocator
@@ -128,9 +173,9 @@ def _figure_png(run: Run, view: _RunView) -> bytes:
     fig = Figure(figsize=(10.0, 4.0), dpi=100)
     FigureCanvasAgg(fig)
     error_ax, smooth_ax = fig.subplots(1, 2)
-    ks = [r.k for r in view.records]
+    ks = list(data.ks)
     if ks:
-        errors = np.rad2deg(np.array([r.metrics.max_abs_error_rad for r in view.records]))
+        errors = np.array(data.max_abs_error_deg)
         for j, joint in enumerate(JOINTS):
             error_ax.semilogy(ks, np.maximum(errors[:, j], 1e-4), marker="o", ms=3, label=joint)
         error_ax.legend(ncol=4, fontsize=7)
@@ -140,13 +185,11 @@ def _figure_png(run: Run, view: _RunView) -> bytes:
     error_ax.grid(True, which="both", alpha=0.3)
     ldlj_ax = smooth_ax.twinx()
     sparc_line = smooth_ax.plot(
-        ks, [m.sparc for m in view.movements], color="tab:blue", marker="o", ms=3, label="SPARC"
+        ks, list(data.sparc), color="tab:blue", marker="o", ms=3, label="SPARC"
     )
-    ldlj_line = ldlj_ax.plot(
-        ks, [m.ldlj for m in view.movements], color="tab:red", marker="s", ms=3, label="LDLJ"
-    )
-    smooth_ax.axhline(view.desired.sparc, color="tab:blue", ls="--", lw=0.8)
-    ldlj_ax.axhline(view.desired.ldlj, color="tab:red", ls="--", lw=0.8)
+    ldlj_line = ldlj_ax.plot(ks, list(data.ldlj), color="tab:red", marker="s", ms=3, label="LDLJ")
+    smooth_ax.axhline(data.desired_sparc, color="tab:blue", ls="--", lw=0.8)
+    ldlj_ax.axhline(data.desired_ldlj, color="tab:red", ls="--", lw=0.8)
     smooth_ax.set_xlabel("iteration")
     smooth_ax.set_ylabel("SPARC (closer to 0: less smooth)", color="tab:blue")
     ldlj_ax.set_ylabel("LDLJ", color="tab:red")
@@ -155,7 +198,7 @@ def _figure_png(run: Run, view: _RunView) -> bytes:
     smooth_ax.legend(handles=sparc_line + ldlj_line, fontsize=7, loc="lower right")
     for ax in (error_ax, smooth_ax):
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-    fig.suptitle(f"{run.run_id}", fontsize=9)
+    fig.suptitle(data.title, fontsize=9)
     fig.tight_layout()
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png")
@@ -192,32 +235,46 @@ def write_convergence_plot(run: Run) -> Path:
     return path
 
 
-class ConvergencePlotter:
-    """The daemon's convergence plots, drawn off the control path by one worker thread.
+RENDER_TIMEOUT_S = 120.0
+"""Longest a drawing process may take before the plot is given up (logged as failed)."""
 
-    :meth:`request` returns at once: the next iteration never waits for a plot (drawing one
-    takes about a second, several on a loaded machine). At most one plot is drawn at a time;
-    requests that arrive meanwhile collapse into one, the latest, which is drawn when the
+
+class PlotSkipped(Exception):
+    """A plot given up because the plotter was closed while it was being made."""
+
+
+class ConvergencePlotter:
+    """The daemon's convergence plots, made off the control path.
+
+    :meth:`request` returns at once: the next iteration never waits for a plot (one takes
+    about a second, several on a loaded machine). At most one plot is made at a time;
+    requests that arrive meanwhile collapse into one, the latest, which is made when the
     current plot is done, so after the last request the run's folder gets the plot of every
     completed iteration. A plot that fails is logged (``report.plot_failed``) and never
     reaches the run. Each plot replaces ``convergence.png`` atomically.
 
-    The worker thread starts at the first request, which the daemon makes between iterations,
-    outside the stream's real-time section: the thread keeps the normal scheduling policy.
+    A worker thread reads the run's records (:func:`convergence_data`) and writes the file; the
+    drawing itself (:func:`render_convergence`, matplotlib) runs in a short-lived process,
+    ``python -m controller.report``, which gets the numbers as JSON on stdin and answers with
+    the PNG on stdout. Drawn in a thread of the daemon, matplotlib held the interpreter lock for
+    up to 0.7 s at a time on a loaded machine, and the 30 Hz loop waited for it
+    (docs/data-and-reports.md). The thread and the process are started between iterations,
+    outside the stream's real-time section: both keep the normal scheduling policy.
 
     Parameters
     ----------
     draw : callable, optional
-        ``draw(run) -> path`` writes one plot; :func:`write_convergence_plot` by default.
+        ``draw(run) -> path`` writes one plot; by default the thread and the process above.
     """
 
-    def __init__(self, draw: Callable[[Run], Path] = write_convergence_plot) -> None:
-        self._draw = draw
+    def __init__(self, draw: Callable[[Run], Path] | None = None) -> None:
+        self._draw = draw or self._draw_in_a_process
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="convergence-plot")
         self._lock = threading.Lock()
         self._pending: tuple[Run, int] | None = None
         self._drawing = False
         self._closed = False
+        self._process: subprocess.Popen[bytes] | None = None
 
     def request(self, run: Run, k: int) -> None:
         """Ask for the plot of ``run`` after its iteration ``k``; returns at once.
@@ -248,6 +305,9 @@ class ConvergencePlotter:
             started = time.monotonic()
             try:
                 path = self._draw(run)
+            except PlotSkipped:
+                log.info("report.plot_skipped", run_id=run.run_id, k=k)
+                continue
             except Exception as exc:  # a plot must never stop a session
                 log.warning("report.plot_failed", run_id=run.run_id, k=k, error=str(exc))
                 continue
@@ -259,18 +319,70 @@ class ConvergencePlotter:
                 seconds=round(time.monotonic() - started, 3),
             )
 
-    def close(self) -> None:
-        """Finish the plot being drawn, skip the one waiting (logged), stop the thread.
+    def _draw_in_a_process(self, run: Run) -> Path:
+        data = json.dumps(asdict(convergence_data(run))).encode()
+        with self._lock:
+            if self._closed:
+                raise PlotSkipped
+            self._process = process = subprocess.Popen(
+                [sys.executable, "-m", "controller.report"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+            )
+        try:
+            png, errors = process.communicate(data, timeout=RENDER_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.communicate()
+            raise RuntimeError(f"drawing took more than {RENDER_TIMEOUT_S:g} s") from None
+        finally:
+            with self._lock:
+                self._process = None
+                closed = self._closed
+        if process.returncode != 0 or not png.startswith(PNG_MAGIC):
+            if closed:
+                raise PlotSkipped
+            last = errors.decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
+            raise RuntimeError(f"drawing process exited {process.returncode}: {last[0]}")
+        path = run.path / CONVERGENCE_PNG
+        _write_atomic(path, png)
+        return path
 
-        Blocks until the current plot is written (call it off the event loop). Nothing partial
-        is left: a plot is either in place whole or not written.
+    def close(self) -> None:
+        """Stop: skip the plot waiting, end a drawing process still running (its plot is
+        skipped), let a plot already drawn be written, stop the thread; each skip is logged.
+
+        Blocks until the thread has stopped (call it off the event loop). Nothing partial is
+        left: a plot is either in place whole or not written.
         """
         with self._lock:
             self._closed = True
             skipped, self._pending = self._pending, None
+            if self._process is not None:
+                self._process.kill()
         if skipped is not None:
             log.info("report.plot_skipped", run_id=skipped[0].run_id, k=skipped[1])
         self._executor.shutdown(wait=True)
+
+
+def _render_main() -> int:
+    """``python -m controller.report``: a :class:`ConvergenceData` as JSON on stdin, the PNG
+    on stdout (the daemon's drawing process)."""
+    fields = json.loads(sys.stdin.buffer.read())
+    data = ConvergenceData(
+        title=str(fields["title"]),
+        ks=tuple(int(k) for k in fields["ks"]),
+        max_abs_error_deg=tuple(
+            tuple(float(v) for v in row) for row in fields["max_abs_error_deg"]
+        ),
+        sparc=tuple(float(v) for v in fields["sparc"]),
+        ldlj=tuple(float(v) for v in fields["ldlj"]),
+        desired_sparc=float(fields["desired_sparc"]),
+        desired_ldlj=float(fields["desired_ldlj"]),
+    )
+    sys.stdout.buffer.write(render_convergence(data))
+    return 0
 
 
 def joint_table(
@@ -479,7 +591,7 @@ def write_report(run: Run, out: Path) -> ReportResult:
     if not records:
         raise ValueError(f"run {run.run_id} has no completed iteration to report")
     view = _view(run, records)
-    png = _figure_png(run, view)
+    png = render_convergence(_data(run, view))
     joints = joint_table(view.records, view.movements, view.desired)
     out.mkdir(parents=True, exist_ok=True)
     png_path = out / f"{run.run_id}-convergence.png"
@@ -493,3 +605,7 @@ def write_report(run: Run, out: Path) -> ReportResult:
     _write_atomic(table_path, buffer.getvalue().encode("utf-8"))
     _write_atomic(html_path, _page(run, view, png, joints).encode("utf-8"))
     return ReportResult(html=html_path, png=png_path, table=table_path)
+
+
+if __name__ == "__main__":
+    raise SystemExit(_render_main())

@@ -108,11 +108,11 @@ class DaemonProcess:
 _SLOW_PLOT_DAEMON = """
 import sys, time
 from controller import report, service
-draw = report.convergence_png
+gather = report.convergence_data
 def slow(run, records=None):
     time.sleep({delay})
-    return draw(run, records)
-report.convergence_png = slow
+    return gather(run, records)
+report.convergence_data = slow
 sys.exit(service.main())
 """
 

@@ -209,29 +209,31 @@ def test_iterations_do_not_wait_for_the_convergence_plot(
     simulator: SimulatorProcess, tmp_path: Path
 ) -> None:
     """Each plot is made 4 s slower: the next iteration starts before the plot of the one
-    before is written, and a stop right after the run finishes the plot in flight, whole."""
+    before is written, the last plot covers the last iteration, and a stop while a plot is
+    being made skips it and leaves the previous plot whole."""
     config = write_config(tmp_path, simulator.port)
     daemon = start_daemon(config, tmp_path / "controller.log", plot_delay_s=4.0)
     try:
         result = kst_ctl(daemon.socket, "--json", "run", "--iterations", "2", "--new", "--follow")
         assert result.returncode == 0, result.stderr
         run_id = daemon.status()["run_id"]
+        daemon.wait_for_event("report.plot_written", run_id=run_id, k=2, timeout=180)
+        run_dir = RunStore(tmp_path / "state").open_run(run_id).path
+        drawn = (run_dir / CONVERGENCE_PNG).read_bytes()
+        result = kst_ctl(daemon.socket, "--json", "run", "--iterations", "1", "--follow")
+        assert result.returncode == 0, result.stderr
     finally:
-        assert daemon.stop() == 0
+        assert daemon.stop() == 0  # within the 4 s of the third plot's delay
     events = [
         (e["event"], e.get("k"))
         for e in daemon.log_events()
         if e["event"].startswith(("iteration.", "report.plot_", "service.stopped"))
     ]
     assert events.index(("iteration.started", 2)) < events.index(("report.plot_written", 1))
-    plots = [e for e in events if e[0].startswith("report.plot_")]
-    # the plot of iteration 2 was drawn after the first, or was still waiting at the stop
-    assert plots in (
-        [("report.plot_written", 1), ("report.plot_written", 2)],
-        [("report.plot_skipped", 2), ("report.plot_written", 1)],
-    )
+    assert ("report.plot_skipped", 3) in events
+    assert ("report.plot_written", 3) not in events
     assert events[-1] == ("service.stopped", None)
-    run_dir = RunStore(tmp_path / "state").open_run(run_id).path
+    assert (run_dir / CONVERGENCE_PNG).read_bytes() == drawn
     image = matplotlib.image.imread(run_dir / CONVERGENCE_PNG)
     assert image.shape[:2] == (400, 1000)
     assert [p.name for p in run_dir.iterdir() if p.name.startswith(".")] == []

@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import matplotlib.image
 import pytest
 import structlog
 from stored_runs import make_run
@@ -120,3 +121,32 @@ def test_close_finishes_the_plot_being_drawn_and_skips_the_waiting_one(
     assert [e["k"] for e in logs if e["event"] == "report.plot_skipped"] == [2]
     assert (run.path / CONVERGENCE_PNG).read_bytes().startswith(PNG_MAGIC)
     assert [p.name for p in run.path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_the_daemons_plotter_draws_in_another_process(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    plotter = ConvergencePlotter()
+    with structlog.testing.capture_logs() as logs:
+        plotter.request(run, 3)
+        until(lambda: any(e["event"] == "report.plot_written" for e in logs), timeout=120)
+        plotter.close()
+    assert [e["k"] for e in logs if e["event"] == "report.plot_written"] == [3]
+    image = matplotlib.image.imread(run.path / CONVERGENCE_PNG)
+    assert image.shape[:2] == (400, 1000)
+    assert [p.name for p in run.path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_close_ends_the_drawing_process_and_skips_its_plot(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    plotter = ConvergencePlotter()
+    with structlog.testing.capture_logs() as logs:
+        plotter.request(run, 3)
+        until(lambda: plotter._process is not None, timeout=60)
+        process = plotter._process
+        plotter.close()
+    assert process is not None
+    assert process.returncode == -9
+    assert [(e["event"], e["k"]) for e in logs if e["event"].startswith("report.plot_")] == [
+        ("report.plot_skipped", 3)
+    ]
+    assert sorted(p.name for p in run.path.iterdir() if "convergence" in p.name) == []
