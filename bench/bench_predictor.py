@@ -104,6 +104,8 @@ async def learning_run(
     seed: int,
     address: tuple[str, int],
     window: tuple[int, int] = (3, 12),
+    replays: int = 0,
+    track_growth: bool = False,
 ) -> dict[str, Any]:
     """One learning run with the identification flow of the module docstring.
 
@@ -111,6 +113,10 @@ async def learning_run(
     UCHAILC with ``innovation="model"`` uses them. Returns the per-iteration RMS error norms
     (K, 7) rad and eq. (46) rates (K, 7), the inputs and outputs, and the predictions made when
     the response was identified (``window`` is the 1-based window of the projected growth).
+    After the ``iterations``, the last learned input is sent ``replays`` more times unchanged:
+    their eq. (46) rates (replays, 7) are the fixed-input floor (``replay_rates``). With
+    ``track_growth`` the asymptotic growth is predicted again after every update, as the daemon
+    does (``growth_per_update``, worst joint).
     """
     host, port = address
     # a loaded machine stalls lockstep replies past the shipped 15 periods
@@ -134,6 +140,7 @@ async def learning_run(
     robot = await kstpy.connect(host, port=port, timeout=3.0, motion_timeout=120.0)
     norms, rates, prediction, sent_inputs, outputs = [], [], {}, [], []
     identified: int | None = None
+    growths: list[float] = []
     try:
         for k in range(1, iterations + 1):
             moving = bool(np.ptp(np.asarray(state.u), axis=0).max() > MOVING_RAD)
@@ -151,7 +158,7 @@ async def learning_run(
                 y = data.y - response.output_change(dither)
             state = state.with_input(data.u_sent - added)
             if identified == k:
-                state = state.with_model(response.markov)
+                state = state.with_model(response.markov, response.noise_std)
                 stability = predict_stability(law, state, response)
                 projected = project_errors(law, state, y, response, window[1] - k)
                 prediction = {
@@ -161,6 +168,12 @@ async def learning_run(
                     "reliable": response.reliable,
                 }
             state = law.update(state, y)
+            if track_growth and identified is not None:
+                growths.append(float(predict_stability(law, state, response).growth))
+        replay_rates = []
+        for _ in range(replays):
+            data = await engine.run_iteration(robot, np.asarray(state.u), y_d, stop=asyncio.Event())
+            replay_rates.append(iteration_metrics(data.y, y_d).max_error_rate)
     finally:
         await robot.close()
     return {
@@ -170,6 +183,8 @@ async def learning_run(
         "y": np.array(outputs),
         "y_d": y_d,
         "identified_at": identified,
+        "replay_rates": np.array(replay_rates).reshape(replays, y_d.shape[1]),
+        "growth_per_update": growths,
         **prediction,
     }
 

@@ -167,7 +167,7 @@ class StabilityMonitor:
         if dither is not None:
             y = y - response.output_change(dither)
         if not isinstance(law, Noilc):
-            learned_state = learned_state.with_model(response.markov)
+            learned_state = learned_state.with_model(response.markov, response.noise_std)
         return learned_state, y
 
     def evaluate(self, law: LearningLaw, state: LawState) -> Stability:

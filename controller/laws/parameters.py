@@ -26,6 +26,8 @@ JointValue = float | tuple[float, ...]
 OmegaSign = Literal["plus", "minus"]
 PhiHighOrderForm = Literal["projection", "printed"]
 Innovation = Literal["ppd", "model"]
+Disturbance = Literal["change", "repetitive"]
+Learning = Literal["pointwise", "model"]
 
 WEIGHT_SUM_TOLERANCE = 1e-6
 
@@ -152,6 +154,9 @@ class UchailcParams:
     eps1, eps2 : thresholds of the resets (17) and (18), > 0.
     d_bar : bound d on |d_k(t)| (Assumption 3), in the output's unit; reset (19) clears Δd̂ where
         |Δd̂| > 2 d_bar.
+    d_bar_floor : None (default: ``d_bar`` as given) or a factor c > 0: once the law's state
+        carries the measured disturbance floor σ per joint (``LawState.noise``, the part of the
+        identification iteration that the identified response does not explain), d̄ = c σ.
     shift : learning and estimation shift s in samples (u(t) pairs with y(t+1+s)), >= 0.
     compensation : estimate and compensate the uncertainty ((12), (16), (18), (19)); false keeps
         Δd̂ = 0 and ψ̂ = psi1, which turns (10)-(29) into MFAILC.
@@ -162,6 +167,19 @@ class UchailcParams:
         φ̂_kΔu_k) or "model" (the identified response's prediction GΔu_k, from
         ``LawState.model``; until a state carries a model, Δd̂ and ψ̂ are held). See
         docs/laws.md "UCHAILC with its compensation on".
+    disturbance : what the compensation Δd̂_{k+1} of (23)/(27) predicts: "change" (the paper's
+        (12): the last iteration's change of the uncertainty persists) or "repetitive" (not in
+        the paper: the uncertainty is a repetitive part plus a part that is fresh in every
+        iteration, so the next change is the iteration average of the disturbance minus this
+        iteration's; (12), (16), (18) are replaced by that average, ψ̂ stays psi1). "repetitive"
+        needs ``innovation="model"``. See docs/laws.md "UCHAILC with its compensation on".
+    averaging : least weight λ of the newest iteration in that average, in (0, 1]: iteration k
+        enters with max(1/k, λ), a plain mean over the first 1/λ iterations, then exponential.
+    learning : the learning filter F in u_{k+1} = u_k + L F(e - ψ̂Δd̂) of (23)/(27): "pointwise"
+        (the paper: F = 1, every sample learns from its own error) or "model" (not in the paper:
+        F the regularised inverse of the identified response, (ĜᵀĜ + r I + w DᵀD)⁻¹ Ĝᵀ per
+        joint, which compensates the servo's phase lag; F = 1 until a model is set).
+    inverse_weight, inverse_smoothing : r and w of that inverse, r > 0, w >= 0.
     sign_reset : also reset φ̂ to phi1 where its sign differs from phi1's (Readings R6).
     filter_cutoff : cutoff of the zero-phase low-pass filter on the learned update, as a fraction
         of the Nyquist frequency, in (0, 1); None (default) for no filter.
@@ -184,11 +202,17 @@ class UchailcParams:
     eps1: JointValue = 1e-5
     eps2: JointValue = 1e-5
     d_bar: JointValue = 0.1
+    d_bar_floor: float | None = None
     shift: int = 0
     compensation: bool = True
     omega_sign: OmegaSign = "plus"
     phi_high_order_form: PhiHighOrderForm = "projection"
     innovation: Innovation = "ppd"
+    disturbance: Disturbance = "change"
+    averaging: float = 0.2
+    learning: Learning = "pointwise"
+    inverse_weight: float = 0.02
+    inverse_smoothing: float = 0.05
     sign_reset: bool = True
     filter_cutoff: float | None = None
     filter_order: int = 2
@@ -209,6 +233,24 @@ class UchailcParams:
         _check_choice("omega_sign", self.omega_sign, ("plus", "minus"))
         _check_choice("phi_high_order_form", self.phi_high_order_form, ("projection", "printed"))
         _check_choice("innovation", self.innovation, ("ppd", "model"))
+        _check_choice("disturbance", self.disturbance, ("change", "repetitive"))
+        _check_choice("learning", self.learning, ("pointwise", "model"))
+        if self.disturbance == "repetitive" and self.innovation != "model":
+            raise ValueError("disturbance: repetitive needs innovation: model")
+        if isinstance(self.averaging, bool):
+            raise ValueError(f"averaging: expected a number, got {self.averaging!r}")
+        _check_interval("averaging", self.averaging, 0.0, 1.0, high_closed=True)
+        if self.d_bar_floor is not None:
+            if isinstance(self.d_bar_floor, bool):
+                raise ValueError(f"d_bar_floor: expected a number, got {self.d_bar_floor!r}")
+            _check_positive("d_bar_floor", self.d_bar_floor)
+        _check_positive("inverse_weight", self.inverse_weight)
+        if isinstance(self.inverse_smoothing, bool) or not (
+            isinstance(self.inverse_smoothing, int | float)
+            and math.isfinite(self.inverse_smoothing)
+            and self.inverse_smoothing >= 0.0
+        ):
+            raise ValueError(f"inverse_smoothing: must be >= 0, got {self.inverse_smoothing!r}")
         _check_filter(self.filter_cutoff, self.filter_order)
 
 
@@ -220,6 +262,10 @@ class CompensatedUchailcParams(UchailcParams):
     law is ``uchailc-paper`` (:class:`UchailcParams`)."""
 
     innovation: Innovation = "model"
+    disturbance: Disturbance = "repetitive"
+    learning: Learning = "model"
+    inverse_weight: float = 0.3
+    d_bar_floor: float | None = 3.0
 
 
 @dataclass(frozen=True)

@@ -59,7 +59,7 @@ from controller.laws.identification import ImpulseResponse
 from controller.laws.mfailc import Mfailc
 from controller.laws.parameters import MfailcParams, UchailcParams, per_joint
 from controller.laws.state import FloatArray, LawState
-from controller.laws.uchailc import Uchailc
+from controller.laws.uchailc import Uchailc, inverse_scale
 
 N_OMEGA = 512
 """Frequencies evaluated in [0, π] rad/sample."""
@@ -89,6 +89,8 @@ class FrozenGains:
     lead : 1 + shift, samples.
     model : the Markov parameters (n_taps, n) that (12) explains Δy by (``innovation="model"``),
         or None for the paper's φ̂Δu.
+    inverse : the Markov parameters (n_taps, n) and the weights (r, w) of the learning filter F
+        of ``learning="model"`` (:meth:`Uchailc.inverse`), or None for F = 1.
     """
 
     learning: FloatArray
@@ -100,6 +102,7 @@ class FrozenGains:
     pull_weights: tuple[float, ...]
     lead: int
     model: FloatArray | None = None
+    inverse: tuple[FloatArray, float, float] | None = None
 
     @property
     def state_size(self) -> int:
@@ -130,6 +133,7 @@ class FrozenGains:
             pull_weights=self.pull_weights,
             lead=self.lead,
             model=self.model,
+            inverse=self.inverse,
         )
 
 
@@ -164,16 +168,32 @@ def frozen_gains(law: Mfailc | Uchailc, state: LawState) -> FrozenGains:
     weights = tuple(float(mu[i + 1 :].sum()) for i in range(len(mu) - 1))
     high_order = len(mu) > 1
     compensated = up.compensation
+    absorption = sign * beta1 * psi * psi / (delta1 + psi * psi)
+    estimator = beta1 * psi / (delta1 + psi * psi)
+    if up.disturbance == "repetitive":
+        # ψ̂Δd̂_{k+1} = (1 - λ)(ψ̂Δd̂_k - (G - Ĝ)Δu_k): memory 1 - λ, estimator -(1 - λ)/ψ̂,
+        # at the weight the next update uses
+        weight = max(1.0 / state.k, up.averaging)
+        absorption = np.full_like(psi, weight)
+        estimator = -(1.0 - weight) / psi
+    inverse = None
+    if up.learning == "model" and state.model is not None:
+        inverse = (
+            np.asarray(state.model)[up.shift :],
+            up.inverse_weight,
+            up.inverse_smoothing,
+        )
     return FrozenGains(
         learning=beta4 * phi / (delta4 + phi * phi),
         phi=phi,
         psi=psi if compensated else None,
-        absorption=sign * beta1 * psi * psi / (delta1 + psi * psi) if compensated else None,
-        estimator=beta1 * psi / (delta1 + psi * psi) if compensated else None,
+        absorption=absorption if compensated else None,
+        estimator=estimator if compensated else None,
         pull=delta4 / (delta4 + phi * phi) if high_order else None,
         pull_weights=weights,
         lead=1 + up.shift,
         model=state.model if up.innovation == "model" else None,
+        inverse=inverse,
     )
 
 
@@ -183,19 +203,23 @@ def _step(
     apply_g: Operator,
     apply_q: Operator,
     apply_model: Operator | None = None,
+    apply_f: Operator | None = None,
 ) -> list[Signal]:
-    """One iteration of the frozen map: x = [e_k, (Δd̂_k,) Δu_k, Δu_{k-1}, ...] -> x at k+1."""
+    """One iteration of the frozen map: x = [e_k, (Δd̂_k,) Δu_k, Δu_{k-1}, ...] -> x at k+1.
+
+    ``apply_f`` is the learning filter F of ``learning="model"`` (None: F = 1)."""
     e = x[0]
     estimator, absorption, psi = gains.estimator, gains.absorption, gains.psi
     history = x[2:] if estimator is not None else x[1:]
-    correction = gains.learning * e
+    learned = e
     dd_next = None
     if estimator is not None and absorption is not None and psi is not None:
         dd, du = x[1], history[0]
         dd_next = (1.0 - absorption) * dd + estimator * (
             apply_g(du) - (gains.phi * du if apply_model is None else apply_model(du))
         )  # eq. (12), Δy_k = G Δu_k
-        correction = correction - gains.learning * psi * dd_next  # eqs. (23)/(27)
+        learned = e - psi * dd_next  # eqs. (23)/(27)
+    correction = gains.learning * (learned if apply_f is None else apply_f(learned))
     if gains.pull is not None:
         for weight, du_past in zip(gains.pull_weights, history, strict=False):
             correction = correction - gains.pull * weight * du_past  # eq. (27)
@@ -254,6 +278,17 @@ def iteration_matrices(
     if gains.model is not None:
         phases = np.exp(-1j * np.outer(omega, np.arange(gains.model.shape[0])))
         model_omega = (phases @ gains.model) * lead
+    f_omega = None
+    if gains.inverse is not None:
+        markov, weight, smoothing = gains.inverse
+        taps = np.exp(-1j * np.outer(omega, np.arange(markov.shape[0])))
+        inverse_model = taps @ markov  # markov from g[s] on: already in the law's frame
+        difference = (2.0 - 2.0 * np.cos(omega))[:, None]
+        f_omega = (
+            inverse_scale(markov, weight)
+            * np.conj(inverse_model)
+            / (np.abs(inverse_model) ** 2 + weight + smoothing * difference)
+        )
     size = gains.state_size
     columns = []
     for i in range(size):
@@ -261,7 +296,10 @@ def iteration_matrices(
             np.full(g_omega.shape, 1.0 + 0j if c == i else 0j) for c in range(size)
         ]
         apply_model = None if model_omega is None else (lambda v: model_omega * v)
-        step = _step(basis, gains, lambda v: g_omega * v, lambda v: q_omega * v, apply_model)
+        apply_f = None if f_omega is None else (lambda v: f_omega * v)
+        step = _step(
+            basis, gains, lambda v: g_omega * v, lambda v: q_omega * v, apply_model, apply_f
+        )
         columns.append(np.stack(step, axis=-1))
     matrices: FloatArray = np.stack(columns, axis=-1)  # (n_ω, n, s rows, s columns)
     return matrices
@@ -332,6 +370,12 @@ def project_errors(
 
     apply_g = lifted(response.markov)
     apply_model = None if gains.model is None else lifted(gains.model)
+    apply_f: Operator | None = None
+    if gains.inverse is not None and isinstance(law, Uchailc):
+        markov = gains.inverse[0]
+
+        def apply_f(v: Signal) -> Signal:
+            return law.inverse(markov, v)
 
     def apply_q(v: Signal) -> Signal:
         return v if lowpass is None else lowpass(v)
@@ -345,7 +389,7 @@ def project_errors(
     x += history
     norms = [np.sqrt(np.mean(e * e, axis=0))]
     for _ in range(iterations):
-        x = _step(x, gains, apply_g, apply_q, apply_model)
+        x = _step(x, gains, apply_g, apply_q, apply_model, apply_f)
         norms.append(np.sqrt(np.mean(x[0] * x[0], axis=0)))
     projected: FloatArray = np.array(norms)
     return projected

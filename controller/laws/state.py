@@ -55,6 +55,9 @@ class LawState:
     model : ndarray, shape (n_taps, n), or None: the identified Markov parameters of the plant
         (:class:`controller.laws.identification.ImpulseResponse`), for laws that use one; None
         until identified.
+    noise : ndarray, shape (n,), rad, or None: the standard deviation per joint of what that
+        identification did not explain (``ImpulseResponse.noise_std``), the measured
+        disturbance floor a law may scale its weights to; None until identified.
     """
 
     law: str
@@ -67,15 +70,24 @@ class LawState:
     psi: FloatArray
     dd: FloatArray
     model: FloatArray | None = None
+    noise: FloatArray | None = None
 
-    def with_model(self, markov: ArrayLike) -> LawState:
-        """The same state carrying the identified Markov parameters ``markov`` (n_taps, n)."""
+    def with_model(self, markov: ArrayLike, noise: ArrayLike | None = None) -> LawState:
+        """The same state carrying the identified Markov parameters ``markov`` (n_taps, n) and,
+        if given, the identification's unexplained standard deviation ``noise`` (n,) rad."""
         model = frozen_array(markov)
         if model.ndim != 2 or model.shape[1] != self.u.shape[1] or model.shape[0] < 1:
             raise ValueError(
                 f"model: expected shape (n_taps, {self.u.shape[1]}), got {model.shape}"
             )
-        return replace(self, model=model)
+        floor = None if noise is None else frozen_array(noise)
+        if floor is not None and (
+            floor.shape != (self.u.shape[1],) or not np.all(np.isfinite(floor)) or (floor < 0).any()
+        ):
+            raise ValueError(
+                f"noise: expected {self.u.shape[1]} finite values >= 0, got {np.asarray(noise)!r}"
+            )
+        return replace(self, model=model, noise=floor if floor is not None else self.noise)
 
     def with_input(self, u_applied: ArrayLike) -> LawState:
         """The same state holding the input that was actually applied in iteration k.
@@ -97,7 +109,7 @@ class LawState:
 
         Suitable for ``numpy.savez(file, **state.to_dict())``. The histories are stacked:
         ``past_inputs`` has shape (p, T, n), ``phi`` shape (r, T, n); ``y_prev`` is left out at
-        k = 1 and ``model`` while it is None.
+        k = 1 and ``model`` and ``noise`` while they are None.
         """
         out: dict[str, Any] = {
             "law": self.law,
@@ -115,6 +127,8 @@ class LawState:
             out["y_prev"] = self.y_prev
         if self.model is not None:
             out["model"] = self.model
+        if self.noise is not None:
+            out["noise"] = self.noise
         return out
 
     @classmethod
@@ -143,6 +157,7 @@ class LawState:
             psi=frozen_array(data["psi"]),
             dd=frozen_array(data["dd"]),
             model=frozen_array(data["model"]) if "model" in data else None,
+            noise=frozen_array(data["noise"]) if "noise" in data else None,
         )
         _check_shapes(state)
         return state
@@ -162,6 +177,8 @@ def _check_shapes(state: LawState) -> None:
                 raise ValueError(f"{name}: expected entries of shape {shape}, got {value.shape}")
     if state.model is not None and (state.model.ndim != 2 or state.model.shape[1] != shape[1]):
         raise ValueError(f"model: expected shape (n_taps, {shape[1]}), got {state.model.shape}")
+    if state.noise is not None and state.noise.shape != (shape[1],):
+        raise ValueError(f"noise: expected shape ({shape[1]},), got {state.noise.shape}")
     if state.k < 1 or not state.phi:
         raise ValueError(f"k: expected k >= 1 and at least one phi, got k = {state.k}")
     if (state.k == 1) != (state.y_prev is None):

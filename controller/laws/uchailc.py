@@ -37,6 +37,12 @@ from numpy.typing import ArrayLike
 from scipy import signal
 
 from controller.laws.alignment import IterationReader, IterationSignals, advance
+from controller.laws.banded import (
+    BandCholesky,
+    lifted_transpose_apply,
+    normal_band,
+    single_blas_thread,
+)
 from controller.laws.filters import update_filter
 from controller.laws.parameters import TiledGains, UchailcParams, per_joint
 from controller.laws.state import FloatArray, LawState, frozen_array, readonly
@@ -74,6 +80,16 @@ def weighted_sum(
     return total
 
 
+def inverse_scale(model: FloatArray, weight: float) -> FloatArray:
+    """(Ĝ(1)² + r)/Ĝ(1)² per joint, shape (n,): F Ĝ = 1 at rest (see :meth:`Uchailc.inverse`).
+
+    A joint whose gain at rest is below 1e-3 gets 1 (nothing to normalise by)."""
+    gain = np.asarray(model, dtype=np.float64).sum(axis=0)
+    safe = np.where(np.abs(gain) > 1e-3, gain, 1.0)
+    scale: FloatArray = np.where(np.abs(gain) > 1e-3, (safe * safe + weight) / (safe * safe), 1.0)
+    return scale
+
+
 class Uchailc:
     """UCHAILC on signals of shape (T, n_joints).
 
@@ -97,6 +113,8 @@ class Uchailc:
         self._omega_sign = 1.0 if params.omega_sign == "plus" else -1.0
         self._filter = update_filter(params.filter_cutoff, params.filter_order)
         self._reader = IterationReader(self.name, n_joints, params.shift, self._filter)
+        self._inverse_key: tuple[bytes, int] | None = None
+        self._inverse_factors: list[BandCholesky] = []
 
     @property
     def phi_order(self) -> int:
@@ -143,10 +161,17 @@ class Uchailc:
         u_next, phi_next, psi_next, dd_next = (np.empty(shape) for _ in range(4))
         explained = self._explained(state, signals)
         block_samples = max(1, BLOCK_BYTES // (8 * shape[1]))
-        for start in range(0, shape[0], block_samples):
-            rows = slice(start, start + block_samples)
-            block = self._equations(state, signals, gains, rows, explained)
-            u_next[rows], phi_next[rows], psi_next[rows], dd_next[rows] = block
+        blocks = [slice(s, s + block_samples) for s in range(0, shape[0], block_samples)]
+        for rows in blocks:
+            block = self._estimates(state, signals, gains, rows, explained)
+            phi_next[rows], psi_next[rows], dd_next[rows] = block
+        learned = None
+        if self.params.learning == "model" and state.model is not None:
+            learned = self.inverse(state.model[self.params.shift :], signals.e - psi_next * dd_next)
+        for rows in blocks:
+            u_next[rows] = self._control(
+                state, signals, gains, rows, phi_next, psi_next, dd_next, learned
+            )
         u = state.u
         if self._filter is not None:
             u_next = u + self._filter(u_next - u)
@@ -163,7 +188,43 @@ class Uchailc:
             psi=readonly(psi_next),
             dd=readonly(dd_next),
             model=state.model,
+            noise=state.noise,
         )
+
+    def inverse(self, model: FloatArray, x: FloatArray) -> FloatArray:
+        """F x, the learning filter of ``learning="model"``, per joint, shape (T, n) -> (T, n).
+
+        F = (ĜᵀĜ + r I + w DᵀD)⁻¹ Ĝᵀ with Ĝ the lifted response of ``model`` (n_taps, n) in the
+        frame the law reads its outputs in (u(t) against y(t+1+s): the update passes the
+        Markov parameters from g[s] on, so Ĝ[t, t] = g[s]), r =
+        ``inverse_weight``, w = ``inverse_smoothing``, D the first difference: the input change
+        that minimises |x - ĜΔu|² + r|Δu|² + w|DΔu|², scaled by (Ĝ(1)² + r)/Ĝ(1)² so that F Ĝ = 1
+        at rest (Ĝ(1) = Σ g, the gain at rest): the learning gain at low frequencies stays the
+        paper's L. Its phase is -arg Ĝ at every frequency, so it leads the error by the servo's
+        lag; a large r keeps its magnitude near 1 (the phase correction without the inversion
+        of the magnitude, which the per-joint model gets wrong where the joints' coupling acts).
+        The banded factorisations are kept for the last model and length.
+        """
+        key = (model.tobytes(), x.shape[0])
+        if self._inverse_key != key:
+            p = self.params
+            with single_blas_thread():
+                self._inverse_factors = [
+                    BandCholesky(
+                        normal_band(
+                            model[:, j], x.shape[0], 1.0, p.inverse_weight, p.inverse_smoothing
+                        )
+                    )
+                    for j in range(model.shape[1])
+                ]
+            self._inverse_key = key
+        rhs = lifted_transpose_apply(model, x)
+        out = np.empty_like(rhs)
+        scale = inverse_scale(model, self.params.inverse_weight)
+        with single_blas_thread():
+            for j, factor in enumerate(self._inverse_factors):
+                out[:, j] = scale[j] * factor.solve(rhs[:, j])
+        return out
 
     def _explained(self, state: LawState, signals: IterationSignals) -> FloatArray | None:
         """The identified model's (GΔu_k)(t+1+s), shape (T, n), for ``innovation="model"``;
@@ -178,20 +239,30 @@ class Uchailc:
             change[1:, j] = signal.lfilter(state.model[:, j], [1.0], du[:-1, j])
         return advance(change, self._reader.lead)
 
-    def _equations(
+    def d_bar(self, state: LawState, given: FloatArray) -> FloatArray:
+        """d̄ of reset (19): ``d_bar_floor`` times the measured floor ``state.noise`` per joint
+        once the state carries it (docs/laws.md "Unit-aware parameters"), else ``given``
+        (the ``d_bar`` parameter, tiled like the other gains)."""
+        factor = self.params.d_bar_floor
+        if factor is None or state.noise is None:
+            return given
+        floor: FloatArray = factor * np.asarray(state.noise)
+        return floor
+
+    def _estimates(
         self,
         state: LawState,
         signals: IterationSignals,
         gains: dict[str, FloatArray],
         rows: slice,
         explained: FloatArray | None,
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Eqs. (10)-(29) on the samples ``rows``: u_{k+1}, φ̂_{k+1}, ψ̂_{k+1}, Δd̂_{k+1} there."""
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Eqs. (10)-(19) on the samples ``rows``: φ̂_{k+1}, ψ̂_{k+1}, Δd̂_{k+1} there."""
         p = self.params
         g = {name: value[rows] for name, value in gains.items()}
         k_next = state.k + 1
-        u, phi, psi, dd = state.u[rows], state.phi[0][rows], state.psi[rows], state.dd[rows]
-        e, du, dy = signals.e[rows], signals.du[rows], signals.dy[rows]
+        phi, psi, dd = state.phi[0][rows], state.psi[rows], state.dd[rows]
+        du, dy = signals.du[rows], signals.dy[rows]
 
         du2 = du * du
         omega = phi * du + self._omega_sign * psi * dd  # eq. (10)
@@ -215,27 +286,56 @@ class Uchailc:
             reset_phi |= (phi_next > 0.0) != (g["phi1"] > 0.0)
         phi_next = np.where(reset_phi, g["phi1"], phi_next)  # eq. (17)
 
-        if p.compensation:
-            if explained is not None:
-                innovation = dy - explained[rows] - self._omega_sign * psi * dd
-            dd_next = dd + g["beta1"] * psi * innovation / (g["delta1"] + psi * psi)  # eq. (12)
-            psi_next = psi + g["beta3"] * dd * innovation / (g["delta3"] + dd * dd)  # eq. (16)
-            reset_psi = (np.abs(psi_next) <= g["eps2"]) | (np.abs(dd) <= g["eps2"])
-            psi_next = np.where(reset_psi, g["psi1"], psi_next)  # eq. (18)
-            cleared = np.abs(dd_next) > 2.0 * g["d_bar"]
+        if not p.compensation:
+            return phi_next, psi, dd
+        if p.disturbance == "repetitive":
+            assert explained is not None
+            # ν_k = d_k - m_k, this iteration's disturbance minus the iteration average m_k
+            # (weight λ_k of the newest), from ν_{k-1} = -ψ̂Δd̂_k and the measured change
+            # Δd_k = Δy_k - (ĜΔu_k): ν_k = (1 - λ_k)(ν_{k-1} + Δd_k). The next change it
+            # predicts is m_k - d_k = -ν_k, so ψ̂Δd̂_{k+1} = -ν_k.
+            weight = max(1.0 / state.k, p.averaging)
+            change = dy - explained[rows]
+            dd_next = (1.0 - weight) * (dd - change / psi)
+            cleared = np.abs(dd_next) > 2.0 * self.d_bar(state, g["d_bar"])
             dd_next = np.where(cleared, 0.0, dd_next)  # eq. (19)
-            if explained is not None:
-                held = np.isnan(explained[rows])
-                dd_next = np.where(held, dd, dd_next)
-                psi_next = np.where(held, psi, psi_next)
-        else:
-            dd_next, psi_next = dd, psi
+            held = np.isnan(explained[rows])
+            return phi_next, psi, np.where(held, dd, dd_next)
+        if explained is not None:
+            innovation = dy - explained[rows] - self._omega_sign * psi * dd
+        dd_next = dd + g["beta1"] * psi * innovation / (g["delta1"] + psi * psi)  # eq. (12)
+        psi_next = psi + g["beta3"] * dd * innovation / (g["delta3"] + dd * dd)  # eq. (16)
+        reset_psi = (np.abs(psi_next) <= g["eps2"]) | (np.abs(dd) <= g["eps2"])
+        psi_next = np.where(reset_psi, g["psi1"], psi_next)  # eq. (18)
+        cleared = np.abs(dd_next) > 2.0 * self.d_bar(state, g["d_bar"])
+        dd_next = np.where(cleared, 0.0, dd_next)  # eq. (19)
+        if explained is not None:
+            held = np.isnan(explained[rows])
+            dd_next = np.where(held, dd, dd_next)
+            psi_next = np.where(held, psi, psi_next)
+        return phi_next, psi_next, dd_next
 
+    def _control(
+        self,
+        state: LawState,
+        signals: IterationSignals,
+        gains: dict[str, FloatArray],
+        rows: slice,
+        phi_all: FloatArray,
+        psi_all: FloatArray,
+        dd_all: FloatArray,
+        learned: FloatArray | None,
+    ) -> FloatArray:
+        """Eqs. (23)/(27) on the samples ``rows``: u_{k+1} there. ``learned`` is F(e - ψ̂Δd̂)
+        of ``learning="model"`` (whole signals), or None for the paper's e - ψ̂Δd̂."""
+        g = {name: value[rows] for name, value in gains.items()}
+        u = state.u[rows]
+        phi_next, psi_next, dd_next = phi_all[rows], psi_all[rows], dd_all[rows]
         phi_sq = phi_next * phi_next
-        step = g["beta4"] * phi_next * (e - psi_next * dd_next) / (g["delta4"] + phi_sq)
-        if k_next > self.input_order:
+        corrected = signals.e[rows] - psi_next * dd_next if learned is None else learned[rows]
+        step = g["beta4"] * phi_next * corrected / (g["delta4"] + phi_sq)
+        if state.k + 1 > self.input_order:
             u_bar = weighted_sum(self._mu, u, tuple(x[rows] for x in state.past_inputs))
-            u_next = u + g["delta4"] * (u_bar - u) / (g["delta4"] + phi_sq) + step  # eq. (27)
-        else:
-            u_next = u + step  # eq. (23)
-        return u_next, phi_next, psi_next, dd_next
+            u_next: FloatArray = u + g["delta4"] * (u_bar - u) / (g["delta4"] + phi_sq) + step
+            return u_next  # eq. (27)
+        return u + step  # eq. (23)
