@@ -18,6 +18,8 @@ Cases and what is compared:
 * ``uchailc-paper`` (the paper's parameters, its u_1): the asymptotic growth ρ* (the frozen law's
   iteration-domain characteristic roots) against the growth measured over k = 12..25, once the
   growing mode dominates.
+* ``uchailc`` (the registry's law at its defaults, u_1 = y_d): the projected growth from the
+  measured error of k = 1 against the growth measured over k = 3..12.
 * ``mfailc phi1=7.3`` and ``mfailc phi1=3`` (Hou's steps η = μ = 1, ρ = 0.6, λ = 0.01, the
   paper's u_1): the projected growth (the frozen map run forward from the measured error of k = 2)
   against the growth measured over k = 3..12, while the error is far above the noise floor. ρ* is
@@ -89,8 +91,11 @@ class Case:
 
 
 CASES = (
-    Case("uchailc-paper", "uchailc", PAPER, 25, "asymptotic", (12, 25)),
-    Case("uchailc-paper, posture u_1", "uchailc", PAPER, 25, "asymptotic", (12, 25), "posture"),
+    Case("uchailc-paper", "uchailc-paper", PAPER, 25, "asymptotic", (12, 25)),
+    Case(
+        "uchailc-paper, posture u_1", "uchailc-paper", PAPER, 25, "asymptotic", (12, 25), "posture"
+    ),
+    Case("uchailc", "uchailc", {}, 12, "projected", (3, 12)),
     Case("mfailc phi1=7.3", "mfailc", {**HOU, "phi1": 7.3}, 12, "projected", (3, 12)),
     Case("mfailc phi1=3", "mfailc", {**HOU, "phi1": 3.0}, 12, "projected", (3, 12)),
 )

@@ -209,14 +209,14 @@ def unit_warnings(law: Uchailc, state: LawState) -> list[str]:
     if state.past_inputs:
         du = np.asarray(state.u) - np.asarray(state.past_inputs[0])
         typical = float(np.sqrt(np.mean(du * du)))
-        delta2 = float(np.min(np.asarray(law.params.delta2)))
+        delta2 = float(np.min(np.asarray(law.params.delta2))) * law.params.delta_unit**2
         if typical * typical < delta2 / 100.0:
             messages.append(
                 f"delta2 = {delta2:g} is {delta2 / max(typical * typical, 1e-300):.0f}x the "
                 f"typical Δu² ({typical:.2g} rad RMS): φ̂ will hardly adapt"
             )
     largest = float(np.abs(np.asarray(state.dd)).max())
-    d_bar = float(np.min(np.asarray(law.params.d_bar)))
+    d_bar = float(np.min(law.d_bar(state, np.asarray(law.params.d_bar, dtype=np.float64))))
     if law.params.compensation and largest > 0.0 and 2.0 * d_bar > 100.0 * largest:
         messages.append(
             f"2 d_bar = {2 * d_bar:g} is {2 * d_bar / largest:.0f}x the largest |Δd̂| "

@@ -97,13 +97,25 @@ trajectories_dir: null
 
 laws:
   # The parameters of each law, by name (docs/laws.md); a law not listed runs on its defaults.
-  # uchailc: the paper's robot parameters (Section IV-B) with the uncertainty compensation (12),
-  # (16), (18), (19) ON, (12) and (16) explaining Δy by the plant response identified from the
-  # dithered first iteration (innovation: model). The printed law (innovation: ppd, the one-sample
-  # φ̂Δu) diverges on the simulated arm at 1.11-1.24 per iteration, deterministically: the servo
-  # spreads its response over ~15 samples, (12) copies 88 % of what φ̂Δu misses into Δd̂ and
-  # (23)/(27) feed it back; the predictor computes that growth from iteration 1 and the daemon
-  # stops such a run (docs/laws.md "Why the paper's UCHAILC diverges"). It is `uchailc-paper`.
+  # uchailc: the paper's robot parameters (Section IV-B) with the uncertainty compensation ON,
+  # made to converge on the lagging servo (docs/laws.md "UCHAILC with its compensation on"):
+  # * innovation: model - (12) explains Δy by the plant response identified from the dithered
+  #   first iteration, not the one-sample φ̂Δu. The printed law (`uchailc-paper`) diverges on the
+  #   simulated arm at 1.11-1.24 per iteration, deterministically: the servo spreads its response
+  #   over ~15 samples, (12) copies 88 % of what φ̂Δu misses into Δd̂ and (23)/(27) feed it back;
+  #   the predictor computes that growth from iteration 1 and the daemon stops such a run.
+  # * disturbance: repetitive - Δd̂_{k+1} predicts the next change as the iteration average of the
+  #   disturbance minus this iteration's (weight max(1/k, averaging) of the newest), so the
+  #   patient's fresh disturbance is not learned; the paper's "change" (the last change persists)
+  #   fed it back amplified.
+  # * learning: model - the learning filter F = (ĜᵀĜ + r I + w DᵀD)⁻¹Ĝᵀ (r = inverse_weight,
+  #   w = inverse_smoothing), scaled so that FĜ = 1 at rest: the error is learned ahead by the
+  #   servo's phase lag; a large r keeps |F| near 1 (the per-joint model's magnitude is off
+  #   where the joints couple; r = 0.02 diverged on the arm).
+  # * d_bar_floor: 3 - d̄ of reset (19) is 3x the disturbance floor measured by the
+  #   identification (the part of iteration 1 its response does not explain, per joint, 0.1-0.4
+  #   mrad on the simulator); d_bar (0.1, the paper's simulation's bound in its units) is only
+  #   the value until then.
   uchailc:
     beta1: 0.9
     beta2: 0.6
@@ -120,6 +132,13 @@ laws:
     shift: 0
     compensation: true
     innovation: model
+    disturbance: repetitive
+    averaging: 0.2
+    learning: model
+    inverse_weight: 0.3
+    inverse_smoothing: 0.05
+    d_bar: 0.1
+    d_bar_floor: 3.0
   # MFAILC at UCHAILC's step sizes (eta = beta2, mu = delta2, rho = beta4, lam = delta4).
   mfailc:
     eta: 0.6

@@ -154,6 +154,11 @@ class UchailcParams:
     eps1, eps2 : thresholds of the resets (17) and (18), > 0.
     d_bar : bound d on |d_k(t)| (Assumption 3), in the output's unit; reset (19) clears Δd̂ where
         |Δd̂| > 2 d_bar.
+    delta_unit : the unit U of δ2 and δ3, > 0 (default 1: in the output's unit, as printed).
+        δ2 weighs Δu² in (13)/(24) and δ3 weighs Δd̂² in (14), squared signal changes, so the law
+        uses δ2 U² and δ3 U²; δ1 and δ4 weigh the dimensionless ψ̂² and φ̂² and need no unit.
+        The paper's values are for its simulation's O(1) signals; on a robot in rad a U of the
+        size of the input changes (mrad) makes φ̂ and ψ̂ adapt as they do there.
     d_bar_floor : None (default: ``d_bar`` as given) or a factor c > 0: once the law's state
         carries the measured disturbance floor σ per joint (``LawState.noise``, the part of the
         identification iteration that the identified response does not explain), d̄ = c σ.
@@ -203,6 +208,7 @@ class UchailcParams:
     eps2: JointValue = 1e-5
     d_bar: JointValue = 0.1
     d_bar_floor: float | None = None
+    delta_unit: float = 1.0
     shift: int = 0
     compensation: bool = True
     omega_sign: OmegaSign = "plus"
@@ -240,6 +246,9 @@ class UchailcParams:
         if isinstance(self.averaging, bool):
             raise ValueError(f"averaging: expected a number, got {self.averaging!r}")
         _check_interval("averaging", self.averaging, 0.0, 1.0, high_closed=True)
+        if isinstance(self.delta_unit, bool):
+            raise ValueError(f"delta_unit: expected a number, got {self.delta_unit!r}")
+        _check_positive("delta_unit", self.delta_unit)
         if self.d_bar_floor is not None:
             if isinstance(self.d_bar_floor, bool):
                 raise ValueError(f"d_bar_floor: expected a number, got {self.d_bar_floor!r}")

@@ -19,6 +19,11 @@ lifted response G (:mod:`controller.laws.identification`), Δy_k = G Δu_k, the 
   With compensation off, Δd̂ is not a state. With ``innovation="model"``, φ̂ in (12) becomes the
   law's model Ĝ (``LawState.model``): c (G - Ĝ) Δu_k, zero when the law's model is the response
   the prediction uses, so that the memory decouples from the learning loop.
+  With ``disturbance="repetitive"`` the memory is 1 - λ and the estimator -(1 - λ)/ψ̂ (λ the
+  weight of the newest iteration in the average, max(1/k, ``averaging``) at the next update):
+  ψ̂Δd̂_{k+1} = (1 - λ)(ψ̂Δd̂_k - (G - Ĝ)Δu_k). With ``learning="model"`` the error term is
+  L F (e_k - ψ̂Δd̂_{k+1}), F the law's learning filter (:meth:`Uchailc.inverse`; in frequency
+  s Ĝ*/(|Ĝ|² + r + w|1 - e^{-jω}|²), s its scale).
 
 Time alignment as the laws have it (:mod:`controller.laws.alignment`): the law reads outputs
 ``lead = 1 + shift`` samples ahead, so the response it sees is G(e^{jω}) e^{jω·shift}.

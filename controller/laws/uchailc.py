@@ -106,6 +106,8 @@ class Uchailc:
         self.n_joints = n_joints
 
         gains = {f: per_joint(getattr(params, f), n_joints, f) for f in JOINT_GAINS}
+        for name in ("delta2", "delta3"):  # they weigh squared signal changes: in delta_unit²
+            gains[name] = gains[name] * params.delta_unit**2
         self._phi1, self._psi1 = gains["phi1"], gains["psi1"]
         self._gains = TiledGains(gains)
         self._alpha = np.asarray(params.alpha, dtype=np.float64)
