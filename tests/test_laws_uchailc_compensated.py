@@ -1,5 +1,5 @@
-"""UCHAILC's additions beyond the paper: the repetitive-disturbance compensation, the learning filter
-from the identified response, d̄ from the measured floor (docs/laws.md "UCHAILC with its
+"""UCHAILC's additions beyond the paper: the repetitive-disturbance compensation, the learning
+filter from the identified response, d̄ from the measured floor (docs/laws.md "UCHAILC with its
 compensation on").
 
 Plant per joint (as in ``test_laws_predictor``): y(t+1) = y(0) + Σ g[i] (u(t-i) - y(0)) with the
@@ -202,7 +202,8 @@ def test_the_papers_law_keeps_its_printed_defaults() -> None:
         "change",
         "pointwise",
     )
-    assert params.d_bar == 0.1 and params.d_bar_floor is None
+    assert params.d_bar == 0.1
+    assert params.d_bar_floor is None
 
 
 def test_fresh_noise_is_not_learned_the_floor_is_lower_than_mfailcs() -> None:
