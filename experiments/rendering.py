@@ -147,11 +147,12 @@ def _per_seed_markdown(
     lines = [
         "#### Per seed",
         "",
-        "| task | law | seed | first k with r <= 0.01 | best r (k) | r > 2x best at k "
+        "| task | law | seed | first k with r <= 0.01 | best r (k) | max after best / best "
+        "| r > 2x best at k "
         "| identified at | predicted after identification | predicted at the end | "
         + " | ".join(f"measured k = {w}" for w in windows)
         + " | stop after k |",
-        "|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows) + "---|",
+        "|---|---|---|---|---|---|---|---|---|---|" + "---|" * len(windows) + "---|",
     ]
     for trajectory, by_variant in summaries.items():
         for name in variants:
@@ -163,6 +164,7 @@ def _per_seed_markdown(
                     f"| {trajectory} | `{name}` | {r.seed} | "
                     f"{'-' if r.first_to_rate is None else r.first_to_rate} | "
                     f"{r.best_rate:.4f} ({r.best_at}) | "
+                    f"{'-' if r.after_best is None else f'{r.after_best:.2f}'} | "
                     f"{'-' if r.doubled_at is None else r.doubled_at} | "
                     f"{'-' if r.identified_at is None else r.identified_at} | "
                     f"{_pair(r.predicted_first)} | {_pair(r.predicted_last)} | "

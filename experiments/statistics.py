@@ -150,6 +150,9 @@ class SeedResult:
         First iteration with every joint's r <= :data:`RATE_BOUND`.
     best_rate : float, and best_at : int
         The lowest worst-joint r of the run and its iteration.
+    after_best : float or None
+        The largest worst-joint r after the best iteration over the best (None when the best is
+        the last iteration): how far the run left its best, the "bounded" of issue 12's goals.
     doubled_at : int or None
         First iteration whose worst-joint r exceeds twice the best of the iterations before it.
     identified_at : int or None
@@ -171,6 +174,7 @@ class SeedResult:
     first_to_rate: int | None
     best_rate: float
     best_at: int
+    after_best: float | None
     doubled_at: int | None
     identified_at: int | None
     predicted_first: tuple[float, int] | None
@@ -190,6 +194,7 @@ class SeedResult:
             "first_to_rate": self.first_to_rate,
             "best_rate": self.best_rate,
             "best_at": self.best_at,
+            "after_best": self.after_best,
             "doubled_at": self.doubled_at,
             "identified_at": self.identified_at,
             "predicted_first": pair(self.predicted_first),
@@ -225,6 +230,8 @@ def seed_result(record: RunRecord, rate_floor: float, margin: float) -> SeedResu
     worst = run_metrics(record, rate_floor, first_sample).max_error_rate.max(axis=1)
     best_before = np.minimum.accumulate(worst)
     doubled = np.flatnonzero(worst[1:] > 2.0 * best_before[:-1])
+    best_at = int(np.argmin(worst)) if worst.size else 0
+    after = worst[best_at + 1 :]
     predicted = record.predicted_growth
     known = [k for k in range(predicted.shape[0]) if np.isfinite(predicted[k]).any()]
     stopped = [k + 1 for k in known if float(np.nanmax(predicted[k])) > 1.0 + margin]
@@ -237,7 +244,8 @@ def seed_result(record: RunRecord, rate_floor: float, margin: float) -> SeedResu
         completed=record.completed,
         first_to_rate=first_iteration(worst <= RATE_BOUND),
         best_rate=float(worst.min()) if worst.size else float("nan"),
-        best_at=int(np.argmin(worst)) + 1 if worst.size else 0,
+        best_at=best_at + 1 if worst.size else 0,
+        after_best=float(after.max() / worst[best_at]) if after.size else None,
         doubled_at=int(doubled[0]) + 2 if doubled.size else None,
         identified_at=record.identified_at,
         predicted_first=_worst(predicted[known[0]]) if known else None,
