@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from types import MappingProxyType
 
 import numpy as np
@@ -35,6 +35,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import signal
 
 from fake_robot import compiled
+from fake_robot.parameters import check_numbers
 
 __all__ = [
     "CLINIC_TERMS",
@@ -162,15 +163,7 @@ class PatientConfig:
     spasm_duration: float = 0.4
 
     def __post_init__(self) -> None:
-        for field in fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, list):
-                # YAML gives lists; keep the dataclass hashable and immutable.
-                value = tuple(value)
-                object.__setattr__(self, field.name, value)
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(math.isfinite(v) for v in values):
-                raise ValueError(f"patient {field.name} must be finite, got {value!r}")
+        check_numbers(self, "patient")
         non_negative = (
             "arm_mass",
             "stiffness",

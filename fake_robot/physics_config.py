@@ -18,8 +18,9 @@ stability bound.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+
+from fake_robot.parameters import check_numbers
 
 __all__ = ["DRAKE_ROTOR_INERTIA", "PhysicsConfig"]
 
@@ -92,17 +93,7 @@ class PhysicsConfig:
     slow_period: int = 4
 
     def __post_init__(self) -> None:
-        for field in fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, list):
-                # YAML gives lists; keep the dataclass hashable and immutable.
-                value = tuple(value)
-                object.__setattr__(self, field.name, value)
-            if value is None or isinstance(value, bool):
-                continue
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(math.isfinite(v) for v in values):
-                raise ValueError(f"physics {field.name} must be finite, got {value!r}")
+        check_numbers(self, "physics")
         positive = ("physics_dt", "bandwidth_hz", "damping_ratio", "gear_ratio", "coulomb_velocity")
         for name in positive:
             if not getattr(self, name) > 0.0:

@@ -38,6 +38,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from fake_robot.parameters import check_numbers
+
 __all__ = [
     "REALISM_LEVELS",
     "Realism",
@@ -91,16 +93,7 @@ class Realism:
     patient_strength: str = "standard"
 
     def __post_init__(self) -> None:
-        for field in fields(self):
-            value = getattr(self, field.name)
-            if isinstance(value, list):
-                value = tuple(value)
-                object.__setattr__(self, field.name, value)
-            if value is None or isinstance(value, str):
-                continue
-            values = value if isinstance(value, tuple) else (value,)
-            if not all(isinstance(v, int | float) and math.isfinite(v) and v >= 0 for v in values):
-                raise ValueError(f"realism {field.name} must be finite and >= 0, got {value!r}")
+        check_numbers(self, "realism", minimum=0.0)
         if self.joint_stiffness is not None and (
             len(self.joint_stiffness) != 7 or min(self.joint_stiffness) <= 0.0
         ):
