@@ -208,15 +208,23 @@ def test_the_papers_law_keeps_its_printed_defaults() -> None:
 
 def test_fresh_noise_is_not_learned_the_floor_is_lower_than_mfailcs() -> None:
     """At equal gain (β4 = ρ = 0.9, δ4 = λ = 0.01, φ̂1 = 1), RMS error over k = 21..40 with
-    1e-4 rad of fresh noise: the repetitive compensation learns from the iteration mean, so
-    its floor is closer to the noise's own 1e-4 than MFAILC's, which learns every draw."""
+    1e-4 rad of fresh noise, over the noise (measured: 1.07, MFAILC 1.31, the paper's
+    "change" compensation through the model 1.50): the repetitive compensation learns from the
+    iteration mean, MFAILC from every draw, and the "change" form feeds the last draw back
+    amplified, e_{k+1} ⊃ -(1 + a) d_k + a d_{k-1}."""
     noise = 1e-4
     uchailc = Uchailc(CompensatedUchailcParams(), N_JOINTS)
     mfailc = Mfailc(MfailcParams(eta=0.6, mu=0.02, rho=0.9, lam=0.01), N_JOINTS)
-    floor_u = run(uchailc, 40, noise)[0][20:].mean()
-    floor_m = run(mfailc, 40, noise)[0][20:].mean()
-    assert floor_u < 1.12 * noise
+    change = Uchailc(
+        CompensatedUchailcParams(disturbance="change", learning="pointwise", d_bar_floor=None),
+        N_JOINTS,
+    )
+    floor_u = run(uchailc, 40, noise)[0][20:].mean() / noise
+    floor_m = run(mfailc, 40, noise)[0][20:].mean() / noise
+    floor_c = run(change, 40, noise)[0][20:].mean() / noise
+    assert floor_u < 1.12
     assert floor_u < 0.85 * floor_m
+    assert floor_c > 1.1 * floor_m
 
 
 def test_the_compensated_law_decays_at_the_projected_rate_and_is_predicted_stable() -> None:
