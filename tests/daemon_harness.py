@@ -76,6 +76,18 @@ class DaemonProcess:
                 events.append(json.loads(line))
         return events
 
+    def wait_for_event(self, event: str, *, timeout: float = 60.0, **fields: Any) -> dict[str, Any]:
+        """Wait until the daemon has logged ``event`` with ``fields``; fail the test after
+        ``timeout`` s. Work done off the control path (the convergence plot) is awaited so."""
+        deadline = time.monotonic() + timeout
+        while True:
+            for entry in self.log_events():
+                if entry["event"] == event and all(entry.get(k) == v for k, v in fields.items()):
+                    return entry
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {event} {fields} logged\n{self.log()}")
+            time.sleep(0.05)
+
     def log(self) -> str:
         return self.log_path.read_text()
 
@@ -91,14 +103,38 @@ class DaemonProcess:
         self.process.wait(10)
 
 
+# The real daemon, with its convergence plot made slower by a sleep before each drawing: the
+# fault that shows whether anything on the control path waits for a plot.
+_SLOW_PLOT_DAEMON = """
+import sys, time
+from controller import report, service
+gather = report.convergence_data
+def slow(run, records=None):
+    time.sleep({delay})
+    return gather(run, records)
+report.convergence_data = slow
+sys.exit(service.main())
+"""
+
+
 def start_daemon(
-    config: Path, log_path: Path, *, env: Mapping[str, str] | None = None, timeout: float = 30.0
+    config: Path,
+    log_path: Path,
+    *,
+    env: Mapping[str, str] | None = None,
+    timeout: float = 30.0,
+    plot_delay_s: float | None = None,
 ) -> DaemonProcess:
-    """Start ``python -m controller.service --config CONFIG`` and wait for its socket."""
+    """Start ``python -m controller.service --config CONFIG`` and wait for its socket.
+
+    ``plot_delay_s`` makes every convergence plot that much slower to draw."""
     socket = Path(yaml.safe_load(config.read_text())["service"]["socket"])
+    program = ["-m", "controller.service"]
+    if plot_delay_s is not None:
+        program = ["-c", _SLOW_PLOT_DAEMON.format(delay=float(plot_delay_s))]
     with log_path.open("a") as log:
         process = subprocess.Popen(
-            [sys.executable, "-m", "controller.service", "--config", str(config)],
+            [sys.executable, *program, "--config", str(config)],
             stdout=log,
             stderr=log,
             env={**os.environ, **(env or {})},
