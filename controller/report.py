@@ -97,9 +97,12 @@ def _model(run: Run) -> RobotModel:
     return load_model(name) if isinstance(name, str) else load_model()
 
 
-def _view(run: Run, records: Sequence[IterationRecord]) -> _RunView:
-    t, q = run.trajectory()
-    period = float(t[1] - t[0]) if t.size > 1 else 1.0 / 30.0
+def _period(run: Run) -> float:
+    t, _ = run.trajectory()
+    return float(t[1] - t[0]) if t.size > 1 else 1.0 / 30.0
+
+
+def _movements(run: Run, records: Sequence[IterationRecord]) -> tuple[MovementMetrics, ...]:
     model: RobotModel | None = None
 
     def measured(record: IterationRecord) -> MovementMetrics:
@@ -107,11 +110,18 @@ def _view(run: Run, records: Sequence[IterationRecord]) -> _RunView:
         if record.movement is not None:
             return record.movement
         model = model or _model(run)  # iterations recorded before movement metrics existed
-        return measure_movement(model, record.y, period)
+        return measure_movement(model, record.y, _period(run))
 
-    movements = tuple(measured(r) for r in records)
-    desired = measure_movement(model or _model(run), q, period)
-    return _RunView(tuple(records), movements, desired, period)
+    return tuple(measured(r) for r in records)
+
+
+def _desired(run: Run) -> MovementMetrics:
+    _, q = run.trajectory()
+    return measure_movement(_model(run), q, _period(run))
+
+
+def _view(run: Run, records: Sequence[IterationRecord]) -> _RunView:
+    return _RunView(tuple(records), _movements(run, records), _desired(run), _period(run))
 
 
 def _records(run: Run) -> list[IterationRecord]:
@@ -243,6 +253,24 @@ class PlotSkipped(Exception):
     """A plot given up because the plotter was closed while it was being made."""
 
 
+_Row = tuple[tuple[float, ...], float, float]
+"""One iteration of the plot: max |e| per joint (7,) [deg], SPARC, LDLJ."""
+
+
+def _row(record: IterationRecord, movement: MovementMetrics) -> _Row:
+    errors = tuple(float(v) for v in np.rad2deg(record.metrics.max_abs_error_rad))
+    return errors, movement.sparc, movement.ldlj
+
+
+@dataclass
+class _Gathered:
+    """The numbers of one run's plot: one row per iteration, and the desired path's smoothness
+    (read from the store once per run, None until then)."""
+
+    rows: dict[int, _Row]
+    desired: tuple[float, float] | None = None
+
+
 class ConvergencePlotter:
     """The daemon's convergence plots, made off the control path.
 
@@ -253,8 +281,11 @@ class ConvergencePlotter:
     completed iteration. A plot that fails is logged (``report.plot_failed``) and never
     reaches the run. Each plot replaces ``convergence.png`` atomically.
 
-    A worker thread reads the run's records (:func:`convergence_data`) and writes the file; the
-    drawing itself (:func:`render_convergence`, matplotlib) runs in a short-lived process,
+    Each request brings the iteration's record, whose numbers the plotter keeps (seven errors
+    and two smoothness values an iteration), so a plot reads nothing from the store but, once
+    per run, the desired path and any iteration it has not been handed (a resumed run). A
+    worker thread assembles the numbers and writes the file; the drawing itself
+    (:func:`render_convergence`, matplotlib) runs in a short-lived process,
     ``python -m controller.report``, which gets the numbers as JSON on stdin and answers with
     the PNG on stdout. Drawn in a thread of the daemon, matplotlib held the interpreter lock for
     up to 0.7 s at a time on a loaded machine, and the 30 Hz loop waited for it
@@ -275,16 +306,24 @@ class ConvergencePlotter:
         self._drawing = False
         self._closed = False
         self._process: subprocess.Popen[bytes] | None = None
+        self._gathered: dict[str, _Gathered] = {}
+        """The numbers of the newest run only."""
 
-    def request(self, run: Run, k: int) -> None:
-        """Ask for the plot of ``run`` after its iteration ``k``; returns at once.
+    def request(self, run: Run, record: IterationRecord) -> None:
+        """Ask for the plot of ``run`` now that ``record``, its newest iteration, is stored;
+        returns at once.
 
-        A request that is still waiting is replaced by this one; after :meth:`close` it is
-        ignored.
+        A request that is still waiting is replaced by this one (its iteration stays in the
+        plot); after :meth:`close` it is ignored.
         """
+        k = record.k
         with self._lock:
             if self._closed:
                 return
+            if run.run_id not in self._gathered:
+                self._gathered = {run.run_id: _Gathered(rows={})}
+            if record.movement is not None:
+                self._gathered[run.run_id].rows[k] = _row(record, record.movement)
             if self._pending is not None:
                 log.debug(
                     "report.plot_superseded", run_id=self._pending[0].run_id, k=self._pending[1]
@@ -319,8 +358,37 @@ class ConvergencePlotter:
                 seconds=round(time.monotonic() - started, 3),
             )
 
+    def _data(self, run: Run) -> ConvergenceData:
+        """The plot's numbers: the rows handed in, and once per run what the store adds."""
+        with self._lock:
+            gathered = self._gathered.setdefault(run.run_id, _Gathered(rows={}))
+            missing = [k for k in run.completed_iterations() if k not in gathered.rows]
+            need_desired = gathered.desired is None
+        if missing:
+            records = [run.read_iteration(k) for k in missing]
+            rows = {r.k: _row(r, m) for r, m in zip(records, _movements(run, records), strict=True)}
+        desired = _desired(run) if need_desired else None
+        with self._lock:
+            if missing:
+                gathered.rows = {**rows, **gathered.rows}
+            if desired is not None:
+                gathered.desired = (desired.sparc, desired.ldlj)
+            ks = sorted(gathered.rows)
+            chosen = [gathered.rows[k] for k in ks]
+            assert gathered.desired is not None
+            desired_sparc, desired_ldlj = gathered.desired
+        return ConvergenceData(
+            title=run.run_id,
+            ks=tuple(ks),
+            max_abs_error_deg=tuple(row[0] for row in chosen),
+            sparc=tuple(row[1] for row in chosen),
+            ldlj=tuple(row[2] for row in chosen),
+            desired_sparc=desired_sparc,
+            desired_ldlj=desired_ldlj,
+        )
+
     def _draw_in_a_process(self, run: Run) -> Path:
-        data = json.dumps(asdict(convergence_data(run))).encode()
+        data = json.dumps(asdict(self._data(run))).encode()
         with self._lock:
             if self._closed:
                 raise PlotSkipped

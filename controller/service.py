@@ -541,7 +541,7 @@ class Daemon:
             overruns=int(data.timing["overruns"]),
         )
         self._notify_status()
-        self.plots.request(run, k)  # drawn by its own thread; the next iteration does not wait
+        self.plots.request(run, step.record)  # made off the control path: no waiting
         return step.state
 
     # --- helpers ---------------------------------------------------------------

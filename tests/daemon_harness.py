@@ -108,11 +108,11 @@ class DaemonProcess:
 _SLOW_PLOT_DAEMON = """
 import sys, time
 from controller import report, service
-gather = report.convergence_data
-def slow(run, records=None):
+gather = report.ConvergencePlotter._data
+def slow(self, run):
     time.sleep({delay})
-    return gather(run, records)
-report.convergence_data = slow
+    return gather(self, run)
+report.ConvergencePlotter._data = slow
 sys.exit(service.main())
 """
 

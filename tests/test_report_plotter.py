@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import matplotlib.image
+import numpy as np
 import pytest
 import structlog
 from stored_runs import make_run
@@ -70,10 +71,14 @@ def test_requests_made_during_a_plot_collapse_into_the_latest(
 ) -> None:
     runs = [make_run(tmp_path / f"r{k}") for k in (1, 2, 3)]
     plotter = ConvergencePlotter(draw)
-    plotter.request(planned(runs[0], 1), 1)  # returns at once, though the draw is blocked
+    plotter.request(
+        planned(runs[0], 1), runs[0].read_iteration(1)
+    )  # returns at once, though the draw is blocked
     assert draw.started.wait(10)
-    plotter.request(planned(runs[1], 2), 2)
-    plotter.request(planned(runs[2], 3), 3)  # replaces the waiting request for 2
+    plotter.request(planned(runs[1], 2), runs[1].read_iteration(2))
+    plotter.request(
+        planned(runs[2], 3), runs[2].read_iteration(3)
+    )  # replaces the waiting request for 2
     draw.gate.set()
     until(lambda: len(draw.drawn) == 2)
     plotter.close()
@@ -89,9 +94,9 @@ def test_a_failing_plot_is_logged_and_the_next_is_drawn(tmp_path: Path, draw: Ga
     draw.fail_next = True
     draw.gate.set()
     with structlog.testing.capture_logs() as logs:
-        plotter.request(planned(run, 1), 1)
+        plotter.request(planned(run, 1), run.read_iteration(1))
         until(lambda: not draw.fail_next)
-        plotter.request(planned(run, 2), 2)
+        plotter.request(planned(run, 2), run.read_iteration(2))
         until(lambda: len(draw.drawn) == 1)
         plotter.close()
     failed = [e for e in logs if e["event"] == "report.plot_failed"]
@@ -106,16 +111,16 @@ def test_close_finishes_the_plot_being_drawn_and_skips_the_waiting_one(
     run = make_run(tmp_path)
     plotter = ConvergencePlotter(draw)
     with structlog.testing.capture_logs() as logs:
-        plotter.request(planned(run, 1), 1)
+        plotter.request(planned(run, 1), run.read_iteration(1))
         assert draw.started.wait(10)
-        plotter.request(run, 2)
+        plotter.request(run, run.read_iteration(2))
         closing = threading.Thread(target=plotter.close)
         closing.start()
         closing.join(0.2)
         assert closing.is_alive(), "close waits for the plot being drawn"
         draw.gate.set()
         closing.join(30)
-        plotter.request(run, 3)  # after close: ignored
+        plotter.request(run, run.read_iteration(3))  # after close: ignored
     assert not closing.is_alive()
     assert draw.drawn == [1]
     assert [e["k"] for e in logs if e["event"] == "report.plot_skipped"] == [2]
@@ -127,7 +132,7 @@ def test_the_daemons_plotter_draws_in_another_process(tmp_path: Path) -> None:
     run = make_run(tmp_path)
     plotter = ConvergencePlotter()
     with structlog.testing.capture_logs() as logs:
-        plotter.request(run, 3)
+        plotter.request(run, run.read_iteration(3))
         until(lambda: any(e["event"] == "report.plot_written" for e in logs), timeout=120)
         plotter.close()
     assert [e["k"] for e in logs if e["event"] == "report.plot_written"] == [3]
@@ -140,7 +145,7 @@ def test_close_ends_the_drawing_process_and_skips_its_plot(tmp_path: Path) -> No
     run = make_run(tmp_path)
     plotter = ConvergencePlotter()
     with structlog.testing.capture_logs() as logs:
-        plotter.request(run, 3)
+        plotter.request(run, run.read_iteration(3))
         until(lambda: plotter._process is not None, timeout=60)
         process = plotter._process
         plotter.close()
@@ -150,3 +155,18 @@ def test_close_ends_the_drawing_process_and_skips_its_plot(tmp_path: Path) -> No
         ("report.plot_skipped", 3)
     ]
     assert sorted(p.name for p in run.path.iterdir() if "convergence" in p.name) == []
+
+
+def test_a_plot_reads_from_the_store_only_what_it_was_not_handed(tmp_path: Path) -> None:
+    run = make_run(tmp_path)
+    plotter = ConvergencePlotter(lambda run: run.path / CONVERGENCE_PNG)  # draws nothing
+    plotter.request(run, run.read_iteration(3))  # as after a restart: 1 and 2 were never handed in
+    plotter.close()
+    data = plotter._data(run)
+    assert data.ks == (1, 2, 3)
+    for k, errors in zip(data.ks, data.max_abs_error_deg, strict=True):
+        expected = np.rad2deg(run.read_iteration(k).metrics.max_abs_error_rad)
+        assert np.allclose(errors, expected)
+    record = run.read_iteration(3)
+    assert record.movement is not None
+    assert data.sparc[-1] == record.movement.sparc
