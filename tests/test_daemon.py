@@ -11,33 +11,18 @@ import json
 import socket
 import stat
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
+import matplotlib.image
 import numpy as np
 import pytest
 from conftest import SimulatorProcess, start_simulator_process
 from daemon_harness import DaemonProcess, kst_ctl, start_daemon, write_config
 
+from controller.report import CONVERGENCE_PNG
 from controller.store import RunStore
 
 SIM_ARGS = ("--clock", "lockstep", "--arm", "kinematic")
-
-
-@pytest.fixture
-def simulator(tmp_path: Path) -> Iterator[SimulatorProcess]:
-    sim = start_simulator_process(*SIM_ARGS, stderr_path=tmp_path / "simulator.log")
-    yield sim
-    sim.stop()
-
-
-@pytest.fixture
-def daemon(tmp_path: Path, simulator: SimulatorProcess) -> Iterator[DaemonProcess]:
-    config = write_config(tmp_path, simulator.port)
-    process = start_daemon(config, tmp_path / "controller.log")
-    yield process
-    if process.process.poll() is None:
-        process.stop()
 
 
 def running_in(daemon: DaemonProcess, *, iteration: int, tick: int = 50) -> dict[str, object]:
@@ -218,3 +203,37 @@ def test_unreachable_daemon_is_a_one_line_error(tmp_path: Path) -> None:
     assert result.returncode == 3
     assert result.stderr.startswith("kst-ctl: no daemon at")
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_iterations_do_not_wait_for_the_convergence_plot(
+    simulator: SimulatorProcess, tmp_path: Path
+) -> None:
+    """Each plot is made 4 s slower: the next iteration starts before the plot of the one
+    before is written, the last plot covers the last iteration, and a stop while a plot is
+    being made skips it and leaves the previous plot whole."""
+    config = write_config(tmp_path, simulator.port)
+    daemon = start_daemon(config, tmp_path / "controller.log", plot_delay_s=4.0)
+    try:
+        result = kst_ctl(daemon.socket, "--json", "run", "--iterations", "2", "--new", "--follow")
+        assert result.returncode == 0, result.stderr
+        run_id = daemon.status()["run_id"]
+        daemon.wait_for_event("report.plot_written", run_id=run_id, k=2, timeout=180)
+        run_dir = RunStore(tmp_path / "state").open_run(run_id).path
+        drawn = (run_dir / CONVERGENCE_PNG).read_bytes()
+        result = kst_ctl(daemon.socket, "--json", "run", "--iterations", "1", "--follow")
+        assert result.returncode == 0, result.stderr
+    finally:
+        assert daemon.stop() == 0  # within the 4 s of the third plot's delay
+    events = [
+        (e["event"], e.get("k"))
+        for e in daemon.log_events()
+        if e["event"].startswith(("iteration.", "report.plot_", "service.stopped"))
+    ]
+    assert events.index(("iteration.started", 2)) < events.index(("report.plot_written", 1))
+    assert ("report.plot_skipped", 3) in events
+    assert ("report.plot_written", 3) not in events
+    assert events[-1] == ("service.stopped", None)
+    assert (run_dir / CONVERGENCE_PNG).read_bytes() == drawn
+    image = matplotlib.image.imread(run_dir / CONVERGENCE_PNG)
+    assert image.shape[:2] == (400, 1000)
+    assert [p.name for p in run_dir.iterdir() if p.name.startswith(".")] == []
