@@ -25,7 +25,9 @@ F Ĝ = 1 at rest for the learning filter):
 * ``uchailc-paper``: the paper's law as printed (one-sample PPD innovation);
 * ``mfailc-matched``: MFAILC at UCHAILC's steps (η = 0.6, μ = 0.02, ρ = 0.9, λ = 0.01, φ̂1 = 1);
 * ``uchailc-nocomp``: ``uchailc`` with the compensation off: MFAILC's update with the same
-  learning filter, to tell what the compensation adds from what the filter does.
+  learning filter, to tell what the compensation adds from what the filter does;
+* ``uchailc-unit``: ``uchailc`` with δ2, δ3 in mrad² (``delta_unit: 0.001``), so that φ̂ adapts
+  to input changes of a few mrad as the paper's does to its O(1) signals.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ LAWS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "uchailc-paper": ("uchailc-paper", PAPER),
     "uchailc-nocomp": ("uchailc", {"compensation": False}),
+    "uchailc-unit": ("uchailc", {"delta_unit": 1e-3}),
     "mfailc-matched": (
         "mfailc",
         {"eta": 0.6, "mu": 0.02, "rho": 0.9, "lam": 0.01, "phi1": 1.0, "shift": 0},
