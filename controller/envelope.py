@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controller.safety import SafetyViolation
+from controller.safety import SafetyViolation, first_outside
 
 __all__ = [
     "FeedbackCheck",
@@ -378,11 +378,9 @@ class Workspace:
             ``kind="range_of_motion"`` or ``kind="workspace"``.
         """
         if self._joint_min is not None and self._joint_max is not None:
-            low, high = q < self._joint_min, q > self._joint_max
-            bad = np.flatnonzero(low | high)
-            if bad.size:
-                j = int(bad[0])
-                limit = float(self._joint_min[j] if low[j] else self._joint_max[j])
+            breach = first_outside(q, self._joint_min, self._joint_max)
+            if breach is not None:
+                j, limit = breach
                 raise SafetyViolation(
                     f"range of motion: {what} {self._names[j]} {_deg(float(q[j]))} outside the "
                     f"patient's range {_deg(float(self._joint_min[j]))} .. "

@@ -44,6 +44,7 @@ __all__ = [
     "SafetyViolation",
     "TargetGuard",
     "check_tracking",
+    "first_outside",
     "guard_input",
 ]
 
@@ -359,19 +360,24 @@ def _require_finite(values: NDArray[np.float64], what: str, limits: SafetyLimits
     )
 
 
-def _position_breach(q: NDArray[np.float64], limits: SafetyLimits) -> tuple[int, float] | None:
-    low = q < limits.position_min
-    high = q > limits.position_max
-    bad = np.flatnonzero(low | high)
+def first_outside(
+    q: NDArray[np.float64], low: NDArray[np.float64], high: NDArray[np.float64]
+) -> tuple[int, float] | None:
+    """The first joint of q (7,) outside [low, high] (7,), and the bound it is past; or None.
+
+    Units are the caller's (rad).
+    """
+    below = q < low
+    bad = np.flatnonzero(below | (q > high))
     if bad.size == 0:
         return None
     j = int(bad[0])
-    return j, float(limits.position_min[j] if low[j] else limits.position_max[j])
+    return j, float(low[j] if below[j] else high[j])
 
 
 def _require_start_inside(q_start: NDArray[np.float64], limits: SafetyLimits, what: str) -> None:
     _require_finite(q_start, f"{what}: q_start", limits)
-    breach = _position_breach(q_start, limits)
+    breach = first_outside(q_start, limits.position_min, limits.position_max)
     if breach is not None:
         j, limit = breach
         raise SafetyViolation(
