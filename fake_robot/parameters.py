@@ -43,7 +43,7 @@ def check_numbers(parameters: Any, what: str, minimum: float | None = None) -> N
             continue
         values = value if isinstance(value, tuple) else (value,)
         if not all(
-            isinstance(v, Real) and math.isfinite(v) and (minimum is None or v >= minimum)
+            isinstance(v, Real) and math.isfinite(v) and (minimum is None or float(v) >= minimum)
             for v in values
         ):
             bound = "" if minimum is None else f" and >= {minimum:g}"
