@@ -138,7 +138,12 @@ def test_converges_on_a_lagging_servo_in_three_iterations() -> None:
 
 def test_first_update_p_type_is_a_p_type_step() -> None:
     y_d = reference()
-    law = Noilc(replace(DEFAULT, first_update="p-type", first_step_gain=0.5, dither=0.0), N)
+    law = Noilc(
+        replace(
+            DEFAULT, first_update="p-type", first_step_gain=0.5, dither=0.0, filter_cutoff=None
+        ),
+        N,
+    )
     state = law.initial_state(y_d, y_d)
     y = run_plant(plant_firs(), y_d, y_d)
     new = law.update(state, y)
@@ -311,8 +316,9 @@ def test_state_of_another_law_is_refused() -> None:
 
 
 def test_learning_matrix_is_the_update() -> None:
+    """L of the update without its Q-filter (the filter is the predictor's separate factor)."""
     y_d = reference()
-    law = Noilc(DEFAULT, N)
+    law = Noilc(replace(DEFAULT, filter_cutoff=None), N)
     state = law.initial_state(y_d, y_d)
     for _ in range(2):
         state = law.update(state, run_plant(plant_firs(), np.asarray(state.u), y_d))
@@ -353,3 +359,31 @@ def test_predicted_growth_is_below_one_on_the_model_and_above_on_a_wrong_one() -
     growth, frequency = predicted_growth(law, state, delayed)
     assert np.all(growth > 1.05)
     assert np.all(frequency > 0.0)
+
+
+def test_the_default_q_filter_keeps_a_high_frequency_model_error_from_growing() -> None:
+    """The plant differs from the model only near Nyquist (the band a re-identified model gets
+    wrong on the simulator): unfiltered, the law grows there; the default Q-filter does not learn
+    there, so the growth stays at 1."""
+    y_d = reference()
+    default = Noilc(FAST, N)
+    assert FAST.filter_cutoff == 0.3
+    unfiltered = Noilc(replace(FAST, filter_cutoff=None), N)
+    state = default.initial_state(y_d, y_d)
+    for _ in range(2):
+        state = default.update(state, run_plant(plant_firs(), np.asarray(state.u), y_d))
+    h = default.model(state)[1:]
+    alternating = (-1.0) ** np.arange(h.shape[0])[:, None] * np.exp(-np.arange(h.shape[0]) / 2.0)
+    wrong = ImpulseResponse(
+        markov=h - 0.5 * alternating[:, :1] * np.abs(h).max(axis=0),
+        residual=np.zeros(N),
+        excitation=np.ones(N),
+        noise_std=np.zeros(N),
+        decay=np.zeros(N),
+        samples=T,
+    )
+    grown, at = predicted_growth(unfiltered, state, wrong)
+    assert np.all(grown > 1.05)
+    assert np.all(at > 0.5 * np.pi)
+    filtered, _ = predicted_growth(default, state, wrong)
+    assert np.all(filtered <= 1.0 + 1e-6)

@@ -44,8 +44,8 @@ Around the step:
   band); the optional Q-filter follows, then the guard's own saturation (position clip and
   per-sample step limit from the iteration's measured start) so that the input the law holds is
   the one the guard will stream unchanged.
-* **Q-filter** (``filter_cutoff``): the zero-phase low-pass of :mod:`controller.laws.filters` on
-  Δu, as in the other laws.
+* **Q-filter** (``filter_cutoff``, on by default at 0.3 of Nyquist): the zero-phase low-pass of
+  :mod:`controller.laws.filters` on Δu, as in the other laws.
 
 The model h (zero-padded to (T, n)) is the state's ``phi[0]``, so a saved state resumes with its
 model; an all-zero column means "not identified". The identification itself is not here: the law
@@ -176,7 +176,9 @@ class NoilcParams:
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
         (the patient's fresh disturbance), > 0.
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
-        MfailcParams`; None for none.
+        MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
+        the band where a re-identified model's phase can be wrong and the input then grows
+        while the error does not show it (docs/laws.md, "noilc", "The Q-filter by default").
     """
 
     q: JointValue = 1.0
@@ -195,7 +197,7 @@ class NoilcParams:
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
-    filter_cutoff: float | None = None
+    filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
     def __post_init__(self) -> None:
