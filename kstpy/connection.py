@@ -590,29 +590,17 @@ class Connection(asyncio.BufferedProtocol):
             and (raw := data[: nbytes - 1]).isascii()
         ):
             # The servo hot path: the read is exactly the reply line of a one-line request.
-            # What the general path below does for it, with _resolve() and _wake() inlined.
+            # What the general path below does for it, without the splitter and the loop.
             self._line_waiter = None
-            callbacks = waiter._callbacks
-            if callbacks and len(callbacks) == 1:
-                fn, context = callbacks[0]
-                waiter.remove_done_callback(fn)
-                waiter.set_result(raw.decode("ascii"))
-            else:
-                fn = None
-                waiter.set_result(raw.decode("ascii"))
+            wake = _resolve(waiter, raw.decode("ascii"))
             if self._slot_waiters:
                 self._release()
             else:
                 self._expected = 0
                 self._one_shot = False
                 self._state = _IDLE
-            if fn is not None:
-                try:
-                    context.run(fn, waiter)
-                except (SystemExit, KeyboardInterrupt):
-                    raise
-                except BaseException as exc:
-                    self._resume_failed(waiter, exc)
+            if wake is not None:
+                self._wake(waiter, wake)
             return
         try:
             raw_lines = self._splitter.feed(self._read_buffer[:nbytes].tobytes())

@@ -331,6 +331,18 @@ def test_learning_matrix_is_the_update() -> None:
         law.learning_matrix(law.initial_state(y_d, y_d), 0)
 
 
+def plant(markov: np.ndarray) -> ImpulseResponse:
+    """A noise-free plant response with the Markov parameters ``markov`` (taps, N)."""
+    return ImpulseResponse(
+        markov=markov,
+        residual=np.zeros(N),
+        excitation=np.ones(N),
+        noise_std=np.zeros(N),
+        decay=np.zeros(N),
+        samples=T,
+    )
+
+
 def test_predicted_growth_is_below_one_on_the_model_and_above_on_a_wrong_one() -> None:
     y_d = reference()
     law = Noilc(FAST, N)
@@ -338,24 +350,10 @@ def test_predicted_growth_is_below_one_on_the_model_and_above_on_a_wrong_one() -
     for _ in range(2):
         state = law.update(state, run_plant(plant_firs(), np.asarray(state.u), y_d))
     h = law.model(state)
-    same = ImpulseResponse(
-        markov=h[1:],
-        residual=np.zeros(N),
-        excitation=np.ones(N),
-        noise_std=np.zeros(N),
-        decay=np.zeros(N),
-        samples=T,
-    )
+    same = plant(h[1:])
     growth, _ = predicted_growth(law, state, same)
     assert np.all(growth <= 1.0 + 1e-12)
-    delayed = ImpulseResponse(  # the true plant three samples later than the model
-        markov=np.vstack([np.zeros((3, N)), h[1:-3]]),
-        residual=np.zeros(N),
-        excitation=np.ones(N),
-        noise_std=np.zeros(N),
-        decay=np.zeros(N),
-        samples=T,
-    )
+    delayed = plant(np.vstack([np.zeros((3, N)), h[1:-3]]))  # three samples later than the model
     growth, frequency = predicted_growth(law, state, delayed)
     assert np.all(growth > 1.05)
     assert np.all(frequency > 0.0)
@@ -374,14 +372,7 @@ def test_the_default_q_filter_keeps_a_high_frequency_model_error_from_growing() 
         state = default.update(state, run_plant(plant_firs(), np.asarray(state.u), y_d))
     h = default.model(state)[1:]
     alternating = (-1.0) ** np.arange(h.shape[0])[:, None] * np.exp(-np.arange(h.shape[0]) / 2.0)
-    wrong = ImpulseResponse(
-        markov=h - 0.5 * alternating[:, :1] * np.abs(h).max(axis=0),
-        residual=np.zeros(N),
-        excitation=np.ones(N),
-        noise_std=np.zeros(N),
-        decay=np.zeros(N),
-        samples=T,
-    )
+    wrong = plant(h - 0.5 * alternating[:, :1] * np.abs(h).max(axis=0))
     grown, at = predicted_growth(unfiltered, state, wrong)
     assert np.all(grown > 1.05)
     assert np.all(at > 0.5 * np.pi)
