@@ -16,11 +16,11 @@ from scipy import linalg, signal
 from controller.laws import LawState, Mfailc, MfailcParams, Uchailc, UchailcParams
 from controller.laws.alignment import advance
 from controller.laws.factory import law_from_config
-from controller.laws.identification import ImpulseResponse
 from controller.laws.parameters import CompensatedUchailcParams
 from controller.laws.predictor import measured_growth, predict_stability, project_errors
 from controller.laws.uchailc import inverse_scale
 from tests.test_laws_identification import true_markov
+from tests.test_laws_predictor import exact_response
 
 T, N_JOINTS = 300, 7
 REPETITIVE = 1e-3 * np.sin(np.arange(T)[:, None] * 0.05 + np.arange(N_JOINTS))
@@ -40,14 +40,6 @@ def servo(u: np.ndarray, disturbance: np.ndarray) -> np.ndarray:
     y = np.repeat(start, T, axis=0)
     y[1:] += moved[:-1]
     return y + disturbance
-
-
-def exact_response() -> ImpulseResponse:
-    zeros = np.zeros(N_JOINTS)
-    return ImpulseResponse(
-        markov=true_markov(), residual=zeros, excitation=zeros + 10.0, noise_std=zeros,
-        decay=zeros, samples=T,
-    )  # fmt: skip
 
 
 def run(
