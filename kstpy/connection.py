@@ -253,25 +253,7 @@ class Connection(asyncio.BufferedProtocol):
         if self._state is not _IDLE:
             return None
         self._state = _BUSY
-        # _write_request() inlined (a Python call less per servo step).
-        transport = self._transport
-        assert transport is not None
-        self._inflight = line
-        self._expected = 1
-        self._one_shot = True
-        try:
-            transport.write(line)
-        except BaseException:
-            self._release()
-            raise
-        loop = self._loop
-        waiter: asyncio.Future[str] = asyncio.Future(loop=loop)
-        self._line_waiter = waiter
-        deadline = loop.time() + timeout  # after the write: the server is already at work
-        self._reply_deadline = deadline
-        if deadline < self._watchdog_when:
-            self._arm_watchdog(deadline)
-        return waiter
+        return self._write_request(line, self._loop.time() + timeout)
 
     def abandon(self, waiter: asyncio.Future[str]) -> None:
         """The task awaiting ``waiter`` was cancelled: if the request is still unanswered, fail.
