@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.errors import ControllerError
 from controller.log import get_logger
 from controller.movement_metrics import MovementMetrics, measure_movement
 from controller.store import IterationRecord, Run
@@ -249,7 +250,7 @@ RENDER_TIMEOUT_S = 120.0
 """Longest a drawing process may take before the plot is given up (logged as failed)."""
 
 
-class PlotSkipped(Exception):
+class PlotSkipped(ControllerError, RuntimeError):
     """A plot given up because the plotter was closed while it was being made."""
 
 

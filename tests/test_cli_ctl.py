@@ -10,6 +10,7 @@ import json
 import math
 import os
 import re
+import select
 import signal
 import subprocess
 import sys
@@ -33,6 +34,20 @@ def _ctl_process(socket: Path, *args: str) -> subprocess.Popen[str]:
     )
 
 
+def _printed(ctl: subprocess.Popen[str], pattern: str, timeout: float = 60.0) -> str:
+    """Read ``ctl``'s stdout until a line matches ``pattern``; return that line."""
+    assert ctl.stdout is not None
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        ready, _, _ = select.select([ctl.stdout], [], [], left)
+        line = ctl.stdout.readline() if ready else ""
+        if not line:
+            break
+        if re.search(pattern, line):
+            return line
+    raise AssertionError(f"kst-ctl printed no line matching {pattern!r} within {timeout:g} s")
+
+
 def _streaming(daemon: DaemonProcess, iteration: int, tick: int = 50) -> dict[str, object]:
     def streams(s: dict[str, object]) -> bool:
         p = s.get("progress")
@@ -47,9 +62,10 @@ def test_ctrl_c_in_follow_stops_the_run_says_which_iteration_and_exits_130(
     homed = kst_ctl(daemon.socket, "home")
     assert homed.returncode == 0, homed.stderr
     ctl = _ctl_process(daemon.socket, "run", "--iterations", "40", "--new", "--follow")
+    _printed(ctl, r"iteration +1/40 +max\|e\| \[deg\]")  # --follow shows each iteration
     _streaming(daemon, iteration=2)
     ctl.send_signal(signal.SIGINT)
-    out, err = ctl.communicate(timeout=60)
+    _, err = ctl.communicate(timeout=60)
     assert ctl.returncode == 130, err
     assert "Traceback" not in err
     after = daemon.status()
@@ -61,7 +77,6 @@ def test_ctrl_c_in_follow_stops_the_run_says_which_iteration_and_exits_130(
     assert RunStore(tmp_path / "state").open_run(after["run_id"]).completed_iterations() == list(
         range(1, kept + 1)
     )
-    assert re.search(r"iteration +1/40 +max\|e\| \[deg\]", out)
 
 
 def test_ctrl_c_with_detach_leaves_the_run_going(daemon: DaemonProcess) -> None:
