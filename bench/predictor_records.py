@@ -40,11 +40,13 @@ from controller.laws.mfailc import Mfailc
 from controller.laws.predictor import measured_growth, project_errors
 from controller.laws.uchailc import Uchailc
 from controller.resources import SIM_CONFIG
+from controller.safety import SafetyLimits
 from controller.stability import StabilityMonitor
 from controller.trajectories import initial_input, load_trajectory
 from experiments.robot_runs import RunRecord
 from experiments.statistics import run_growth
 from experiments.variants import catalogue
+from kstpy.models import load_model
 
 
 def window(text: str) -> tuple[int, int]:
@@ -67,8 +69,11 @@ def replayed_windows(
     if not isinstance(law, Mfailc | Uchailc):
         return None
     trajectory = load_trajectory(record.trajectory, config.trajectories_dir)
+    limits = SafetyLimits.from_config(config, load_model(config.robot.model))
     monitor = StabilityMonitor(
-        config.session.identification_dither_rad, config.session.identification_seed
+        config.session.identification_dither_rad,
+        config.session.identification_seed,
+        limits=limits if config.safety.guard_policy == "saturate" else None,
     )
     state = law.initial_state(
         np.asarray(initial_input(trajectory, variant.initial_input)), record.y_d
@@ -80,13 +85,20 @@ def replayed_windows(
         told, y = monitor.learning_data(law, state, data, dither)  # type: ignore[arg-type]
         response = monitor.response
         if response is not None and monitor.identified_at == k + 1:
-            out["predicted again"] = np.asarray(
-                monitor.evaluate(law, law.update(told, y)).per_joint
-            )
+            stability = monitor.evaluate(law, law.update(told, y))
+            out["asymptotic again"] = np.asarray(stability.asymptotic_per_joint)
+            out["predicted (the daemon's now)"] = np.asarray(stability.per_joint)
             last = max(w[1] for w in windows)
             norms = project_errors(law, told, y, response, last - k - 1, noise=response.noise_std)
+            guarded = project_errors(
+                law, told, y, response, last - k - 1, noise=response.noise_std,
+                guard=monitor.guard_for(y),
+            )  # fmt: skip
             for first, end in windows:
                 out[f"window {first}-{end}"] = measured_growth(norms, first - k - 1, end - k - 1)
+                out[f"window {first}-{end}, guard"] = measured_growth(
+                    guarded, first - k - 1, end - k - 1
+                )
             return out
         state = law.update(told, y)
     return out

@@ -158,8 +158,9 @@ class LearningSession:
             For an unknown law or bad parameters (the message starts with the key).
         """
         chosen = config.laws.get(law, {}) if params is None else params
+        limits = SafetyLimits.from_config(config, model)
         if engine is None:
-            engine = IterationEngine(config, SafetyLimits.from_config(config, model), model)
+            engine = IterationEngine(config, limits, model)
         return cls(
             engine,
             law_from_config(law, chosen, n_joints=N_JOINTS),
@@ -167,7 +168,10 @@ class LearningSession:
             rate_floor=config.safety.rate_floor_rad,
             run=run,
             monitor=StabilityMonitor(
-                config.session.identification_dither_rad, config.session.identification_seed
+                config.session.identification_dither_rad,
+                config.session.identification_seed,
+                # the prediction runs through the guard the engine saturates every input with
+                limits=limits if config.safety.guard_policy == "saturate" else None,
             ),
             model=model,
             period=config.control.period,

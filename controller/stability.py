@@ -13,8 +13,19 @@ iteration, so that the daemon and the experiments identify and predict the same 
    response, and its state carries the identified Markov parameters (``LawState.with_model``)
    for laws that use them (UCHAILC with ``innovation="model"``).
 3. :meth:`StabilityMonitor.evaluate` — after every update (the law's gains change), the frozen
-   law's asymptotic growth per joint on the identified response
-   (:func:`controller.laws.predictor.predict_stability`; for NOILC its own frequency form).
+   law's growth per joint on the identified response, in two figures:
+
+   * the **predicted growth** (what the daemon reports and stops on): what a measurement over
+     the iterations k + 11 .. k + 24 will see, the frozen law's map run forward in the time
+     domain from the error just measured, through the engine's guard (``limits``, the
+     ``saturate`` policy) and with a fresh error of the identification's residual size in every
+     iteration (:func:`controller.laws.predictor.projected_growth`);
+   * the **asymptotic growth**: max over ω of the spectral radius of the map
+     (:func:`controller.laws.predictor.predict_stability`), what an error component is
+     multiplied by once the law's memory has settled, without the guard.
+
+   For NOILC both are its own prediction (:func:`controller.laws.noilc.predicted_growth`, its
+   lifted map over iterations 10-20 where the frequency form flags a joint).
 
 A law that adds its own identification dither (NOILC) gets none from here; its iteration is
 identified as it ran. The measured accuracy of the prediction is in docs/laws.md
@@ -23,7 +34,7 @@ identified as it ran. The measured accuracy of the prediction is in docs/laws.md
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,8 +50,9 @@ from controller.laws.identification import (
     identify_iteration,
 )
 from controller.laws.noilc import Noilc, predicted_growth
-from controller.laws.predictor import predict_stability
+from controller.laws.predictor import predict_stability, projected_growth
 from controller.log import get_logger
+from controller.safety import GuardPolicy, SafetyLimits, guard_input
 
 __all__ = ["MOVING_RAD", "Stability", "StabilityMonitor", "unit_warnings"]
 
@@ -65,21 +77,31 @@ class Stability:
     identified_at : int or None
         The iteration the response was identified from.
     per_joint : tuple of float
-        The growth of every joint (empty until identified).
+        The predicted growth of every joint (empty until identified).
+    asymptotic_growth : float or None
+        The frozen law's asymptotic growth (spectral radius) on its worst joint; None where it
+        is not known.
+    asymptotic_per_joint : tuple of float
+        The asymptotic growth of every joint.
     """
 
     predicted_growth: float | None = None
     worst_joint: int | None = None
     identified_at: int | None = None
     per_joint: tuple[float, ...] = ()
+    asymptotic_growth: float | None = None
+    asymptotic_per_joint: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"predicted_growth", "worst_joint", "identified_at"}`` plus ``per_joint``."""
+        """``{"predicted_growth", "worst_joint", "identified_at"}`` plus ``per_joint`` and the
+        asymptotic figures."""
         return {
             "predicted_growth": self.predicted_growth,
             "worst_joint": self.worst_joint,
             "identified_at": self.identified_at,
             "per_joint": list(self.per_joint),
+            "asymptotic_growth": self.asymptotic_growth,
+            "asymptotic_per_joint": list(self.asymptotic_per_joint),
         }
 
     @classmethod
@@ -87,16 +109,19 @@ class Stability:
         """Back from :meth:`to_dict` (as stored with an iteration); None gives the unknown."""
         if not data:
             return cls()
-        growth, joint, at = (
+        growth, joint, at, asymptotic = (
             data.get("predicted_growth"),
             data.get("worst_joint"),
             data.get("identified_at"),
+            data.get("asymptotic_growth"),
         )
         return cls(
             predicted_growth=None if growth is None else float(growth),
             worst_joint=None if joint is None else int(joint),
             identified_at=None if at is None else int(at),
             per_joint=tuple(float(g) for g in data.get("per_joint", ())),
+            asymptotic_growth=None if asymptotic is None else float(asymptotic),
+            asymptotic_per_joint=tuple(float(g) for g in data.get("asymptotic_per_joint", ())),
         )
 
     def divergence(self, margin: float) -> str | None:
@@ -118,16 +143,24 @@ class StabilityMonitor:
         off.
     seed : int
         Seed of the dither.
+    limits : SafetyLimits, optional
+        The limits the engine's guard saturates every input to (``safety.guard_policy:
+        saturate``); the predicted growth runs the projection through the same guard. None: no
+        guard in the projection (a ``refuse`` policy refuses the input instead).
     """
 
-    def __init__(self, dither_rad: float, seed: int = 0) -> None:
+    def __init__(
+        self, dither_rad: float, seed: int = 0, limits: SafetyLimits | None = None
+    ) -> None:
         if not np.isfinite(dither_rad) or dither_rad < 0.0:
             raise ValueError(f"dither_rad: expected a finite value >= 0, got {dither_rad!r}")
         self.dither_rad = dither_rad
         self.seed = seed
+        self.limits = limits
         self.response: ImpulseResponse | None = None
         self.identified_at: int | None = None
         self.last = Stability()
+        self._learned: tuple[LawState, FloatArray] | None = None
 
     def _identifying(self, state: LawState) -> bool:
         moving = float(np.ptp(np.asarray(state.u), axis=0).max()) > MOVING_RAD
@@ -149,6 +182,7 @@ class StabilityMonitor:
         """
         told = np.asarray(data.u_sent) - (0.0 if dither is None else dither)
         learned_state, y = state.with_input(told), np.asarray(data.y)
+        self._learned = (learned_state, y)
         if not self._identifying(state):
             return learned_state, y
         try:
@@ -168,10 +202,29 @@ class StabilityMonitor:
             y = y - response.output_change(dither)
         if not isinstance(law, Noilc):
             learned_state = learned_state.with_model(response.markov, response.noise_std)
+        self._learned = (learned_state, y)
         return learned_state, y
 
+    def guard_for(self, y: FloatArray) -> Callable[[FloatArray], FloatArray] | None:
+        """The engine's guard for an iteration starting where ``y`` (T, n) did, or None."""
+        limits = self.limits
+        if limits is None:
+            return None
+        start = np.asarray(y[0], dtype=np.float64)
+
+        def guard(u: FloatArray) -> FloatArray:
+            return guard_input(u, start, limits, GuardPolicy.SATURATE)[0]
+
+        return guard
+
     def evaluate(self, law: LearningLaw, state: LawState) -> Stability:
-        """The prediction for the law's next updates from ``state`` (None fields until known)."""
+        """The prediction for the law's next updates from ``state`` (None fields until known).
+
+        ``state`` is the law's state after its update from the iteration :meth:`learning_data`
+        last prepared; the predicted growth is projected from that iteration's error (module
+        docstring). Without such an iteration (``evaluate`` called on its own) the predicted
+        growth is the asymptotic one.
+        """
         if isinstance(law, Uchailc) and state.k == 3:
             for message in unit_warnings(law, state):
                 log.warning("law.units", k=state.k, message=message)
@@ -180,21 +233,39 @@ class StabilityMonitor:
             self.last = Stability()
             return self.last
         if isinstance(law, Mfailc | Uchailc):
-            per_joint = predict_stability(law, state, response).per_joint
+            asymptotic = predict_stability(law, state, response).per_joint
+            per_joint = asymptotic
+            learned = self._learned
+            if learned is not None and learned[0].k + 1 == state.k:
+                before, y = learned
+                per_joint = projected_growth(
+                    law, before, y, response, guard=self.guard_for(y), noise=response.noise_std
+                )
         elif isinstance(law, Noilc) and state.k >= 2:
             per_joint = predicted_growth(law, state, response)[0]
+            asymptotic = per_joint
         else:
             self.last = Stability(identified_at=self.identified_at)
             return self.last
-        finite = np.where(np.isfinite(per_joint), per_joint, -np.inf)
-        worst = int(np.argmax(finite))
+        growth, worst = _worst(per_joint)
         self.last = Stability(
-            predicted_growth=float(per_joint[worst]) if np.isfinite(per_joint[worst]) else None,
-            worst_joint=worst + 1 if np.isfinite(per_joint[worst]) else None,
+            predicted_growth=growth,
+            worst_joint=worst,
             identified_at=self.identified_at,
             per_joint=tuple(float(g) for g in per_joint),
+            asymptotic_growth=_worst(asymptotic)[0],
+            asymptotic_per_joint=tuple(float(g) for g in asymptotic),
         )
         return self.last
+
+
+def _worst(per_joint: FloatArray) -> tuple[float | None, int | None]:
+    """The largest finite value of ``per_joint`` (n,) and its 1-based joint, or (None, None)."""
+    finite = np.where(np.isfinite(per_joint), per_joint, -np.inf)
+    worst = int(np.argmax(finite))
+    if not np.isfinite(per_joint[worst]):
+        return None, None
+    return float(per_joint[worst]), worst + 1
 
 
 HELD_OFF_WEIGHT = 0.9

@@ -131,7 +131,8 @@ def test_kst_demo_writes_summary_recording_and_plot(tmp_path: Path) -> None:
     assert summary["params"]["innovation"] == "model"
     assert summary["stopped_reason"] is None
     assert [row["k"] for row in summary["iterations"]] == [1, 2]
-    assert all(row["predicted_growth"] < 1.0 for row in summary["iterations"])
+    # projected over k + 11 .. k + 24, at its floor: flat, not growing (docs/laws.md)
+    assert all(row["predicted_growth"] < 1.02 for row in summary["iterations"])
     for row in summary["iterations"]:
         for key in ("max_error_rate", "max_abs_error_rad", "rms_error_rad"):
             assert len(row[key]) == 7

@@ -61,7 +61,9 @@ def test_the_papers_uchailc_is_stopped_before_its_second_iteration(
     stability = status["stability"]
     assert isinstance(stability, dict)
     assert stability["identified_at"] == 1
-    assert 1.1 < stability["predicted_growth"] < 1.35
+    assert 1.1 < stability["predicted_growth"] < 1.3
+    # the asymptotic figure, without the guard and the window, is above the projection
+    assert stability["asymptotic_growth"] > stability["predicted_growth"]
     assert float(match.group(1)) == pytest.approx(stability["predicted_growth"], abs=0.005)
     assert int(match.group(2)) == stability["worst_joint"]
     record = RunStore(tmp_path / "state").open_run(str(status["run_id"])).read_iteration(1)
@@ -83,7 +85,9 @@ def test_uchailc_with_compensation_is_predicted_to_converge_and_runs_on(
     stability = status["stability"]
     assert isinstance(stability, dict)
     assert stability["identified_at"] == 1
-    assert stability["predicted_growth"] < 1.0
+    # converged to its floor over the window k = 12-25: flat, not growing
+    assert 0.95 < stability["predicted_growth"] < 1.02
+    assert stability["asymptotic_growth"] < 1.0
 
 
 def test_allow_predicted_divergence_runs_the_papers_law_on(

@@ -21,7 +21,9 @@ from controller.laws.predictor import (
     measured_growth,
     predict_stability,
     project_errors,
+    projected_growth,
 )
+from controller.safety import GuardPolicy, SafetyLimits, guard_input
 from tests.test_laws_identification import true_markov
 
 T, N_JOINTS, NOISE = 300, 7, 1e-5
@@ -138,3 +140,43 @@ def test_projection_with_the_fresh_noise_grows_from_zero_as_the_run_does() -> No
     assert np.all(noise_free == 0.0)
     assert measured_growth(noisy, 10, 25) == pytest.approx(measured_growth(norms, 10, 25), abs=0.05)
     assert np.all(measured_growth(noisy, 10, 25) > 1.2)
+
+
+def test_projection_through_the_guard_predicts_the_saturated_growth() -> None:
+    """The paper's UCHAILC behind a guard whose step limit the reference uses 60 % of: from
+    k = 11 on its growing input saturates (tens to hundreds of the 300 samples), the law learns
+    from the input sent, and the error grows at 1.08-1.15 over k = 12-25 where the unguarded
+    map says 1.24. The projection through the same guard, from iteration 1 with the fresh noise,
+    predicts it within 0.05 per joint (it runs 0.00-0.04 low: φ̂ and ψ̂ stay frozen in it)."""
+    y_d = reference()
+    step = np.abs(np.diff(y_d, axis=0)).max(axis=0)
+    limits = SafetyLimits(
+        position_min=np.full(N_JOINTS, -3.0), position_max=np.full(N_JOINTS, 3.0),
+        max_step=step / 0.6, tracking_error_max=np.full(N_JOINTS, 1.0),
+        joint_names=tuple(f"A{j + 1}" for j in range(N_JOINTS)),
+    )  # fmt: skip
+
+    def guard(u: np.ndarray) -> np.ndarray:
+        return guard_input(u, y_d[0], limits, GuardPolicy.SATURATE)[0]
+
+    law = Uchailc(UchailcParams(), N_JOINTS)
+    rng = np.random.default_rng(0)
+    state = law.initial_state(y_d, y_d)
+    norms, saturated, first = [], [], None
+    for _ in range(25):
+        sent = guard(np.asarray(state.u))
+        saturated.append(int((sent != state.u).any(axis=1).sum()))
+        y = servo(sent, rng)
+        norms.append(np.sqrt(np.mean((y_d - y)[1:] ** 2, axis=0)))
+        told = state.with_input(sent)
+        first = (told, y) if first is None else first
+        state = law.update(told, y)
+    assert first is not None
+    measured = measured_growth(norms, 11, 24)
+    noise = np.full(N_JOINTS, NOISE)
+    guarded = projected_growth(law, *first, exact_response(), guard=guard, noise=noise)
+    unguarded = projected_growth(law, *first, exact_response(), noise=noise)
+    assert min(saturated[11:]) > 10
+    assert guarded == pytest.approx(measured, abs=0.05)
+    assert np.all(unguarded > measured + 0.08)
+    assert np.all(predict_stability(law, law.update(*first), exact_response()).per_joint > 1.2)

@@ -53,6 +53,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -76,6 +77,14 @@ SAMPLE_RATE_HZ = 30.0
 Signal = FloatArray
 """A signal of the map: (T, n) real in the time domain or (n_ω, n) complex in frequency."""
 Operator = Callable[[Signal], Signal]
+
+
+class Plant(Protocol):
+    """The outputs' response to input changes, as measured (``ImpulseResponse.output_change``)."""
+
+    def output_change(self, du: ArrayLike) -> FloatArray:
+        """Δy(t) for the input changes ``du`` (T, n) rad, out[0] = 0, shape (T, n) rad."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -209,10 +218,12 @@ def _step(
     apply_q: Operator,
     apply_model: Operator | None = None,
     apply_f: Operator | None = None,
+    apply_guard: Operator | None = None,
 ) -> list[Signal]:
     """One iteration of the frozen map: x = [e_k, (Δd̂_k,) Δu_k, Δu_{k-1}, ...] -> x at k+1.
 
-    ``apply_f`` is the learning filter F of ``learning="model"`` (None: F = 1)."""
+    ``apply_f`` is the learning filter F of ``learning="model"`` (None: F = 1); ``apply_guard``
+    maps the law's input change to the one the guard lets through (None: all of it)."""
     e = x[0]
     estimator, absorption, psi = gains.estimator, gains.absorption, gains.psi
     history = x[2:] if estimator is not None else x[1:]
@@ -229,6 +240,8 @@ def _step(
         for weight, du_past in zip(gains.pull_weights, history, strict=False):
             correction = correction - gains.pull * weight * du_past  # eq. (27)
     du_next = apply_q(correction)
+    if apply_guard is not None:
+        du_next = apply_guard(du_next)
     e_next = e - apply_g(du_next)
     keep = max(len(history), 1) if history else 0
     new_history = [du_next, *history][:keep] if keep else []
@@ -348,6 +361,8 @@ def project_errors(
     iterations: int,
     noise: ArrayLike | None = None,
     seed: int = 0,
+    guard: Operator | None = None,
+    plant: Plant | None = None,
 ) -> FloatArray:
     """Predicted RMS error per joint for iterations k .. k + iterations, shape (iterations+1, n).
 
@@ -363,6 +378,15 @@ def project_errors(
         output (the part no input repeats, e.g. ``response.noise_std``): the law learns from it,
         so it seeds every mode of the map, as the patient does on the robot. None: noise-free.
     seed : int, the noise generator's seed.
+    guard : callable, optional
+        The guard the engine applies to every input before it is streamed: u (T, n) rad ->
+        u_sent (T, n) rad (:func:`controller.safety.guard_input` under ``saturate``). The law
+        learns from the input sent, so a saturated input change is what the next iteration's
+        error and memory see. None: no guard.
+    plant : Plant, optional
+        The response of the outputs to the input changes the projection runs on (for example a
+        coupled model, :class:`controller.laws.coupled.CoupledResponse`); None: ``response``.
+        ``response`` stays the law's own model where the law has one.
     """
     gains = frozen_gains(law, state)
     outputs = np.asarray(y, dtype=np.float64)
@@ -375,7 +399,11 @@ def project_errors(
 
         return apply
 
-    apply_g = lifted(response.markov)
+    actual = response if plant is None else plant
+
+    def apply_g(v: Signal) -> Signal:
+        return advance(actual.output_change(v), gains.lead)
+
     apply_model = None if gains.model is None else lifted(gains.model)
     apply_f: Operator | None = None
     if gains.inverse is not None and isinstance(law, Uchailc):
@@ -398,8 +426,19 @@ def project_errors(
     rng = np.random.default_rng(seed)
     fresh = None if noise is None else np.asarray(noise, dtype=np.float64)
     drawn: Signal | None = None
+    sent = [np.asarray(state.u, dtype=np.float64)]
+
+    def apply_guard(du: Signal) -> Signal:
+        assert guard is not None
+        u_next = guard(sent[0] + du)
+        change: Signal = u_next - sent[0]
+        sent[0] = u_next
+        return change
+
     for _ in range(iterations):
-        x = _step(x, gains, apply_g, apply_q, apply_model, apply_f)
+        x = _step(
+            x, gains, apply_g, apply_q, apply_model, apply_f, None if guard is None else apply_guard
+        )
         if fresh is not None:
             # the error carries this iteration's fresh part, not the one before (it does not
             # repeat; the law's response to it does); row 0's own is unknown and stays in
@@ -409,6 +448,48 @@ def project_errors(
         norms.append(np.sqrt(np.mean(x[0] * x[0], axis=0)))
     projected: FloatArray = np.array(norms)
     return projected
+
+
+PROJECTION_WINDOW = (11, 24)
+"""Iterations after the current one over which :func:`projected_growth` measures the projection:
+k + 11 .. k + 24, i.e. 12-25 after the identification iteration k = 1 (the window the growth of
+the runs is measured over, docs/results.md). Over a shorter or earlier window a diverging law's
+growing band has not yet swamped the error it learns away; over this one it has, and a
+converging law is at its floor."""
+
+
+def projected_growth(
+    law: Mfailc | Uchailc,
+    state: LawState,
+    y: ArrayLike,
+    response: ImpulseResponse,
+    *,
+    guard: Operator | None = None,
+    noise: ArrayLike | None = None,
+    window: tuple[int, int] = PROJECTION_WINDOW,
+    plant: Plant | None = None,
+    seed: int = 0,
+) -> FloatArray:
+    """The growth per joint a measurement over ``window`` will see, shape (n,).
+
+    :func:`project_errors` from the measured iteration k (``state`` holds u_k, before the law's
+    update with ``y``) through iteration k + ``window[1]``, with the guard and the fresh noise,
+    measured as the runs are (:func:`measured_growth` over rows ``window``). This is the daemon's
+    predicted growth (docs/laws.md "Identification and the convergence predictor");
+    :func:`predict_stability` is the asymptotic figure next to it.
+
+    Parameters
+    ----------
+    law, state, y, response, guard, noise, plant, seed : as :func:`project_errors`.
+    window : (first, last), iterations after k, 1 <= first < last.
+    """
+    first, last = window
+    if not 1 <= first < last:
+        raise ValueError(f"window: expected 1 <= first < last, got {window!r}")
+    norms = project_errors(
+        law, state, y, response, last, noise=noise, seed=seed, guard=guard, plant=plant
+    )
+    return measured_growth(norms, first, last)
 
 
 def measured_growth(norms: ArrayLike, first: int, last: int) -> FloatArray:
