@@ -26,7 +26,7 @@ Columns of the sample tables: ``k``, ``tick``, ``t`` [s from the start of the it
 ``y_A1`` ... [rad] (measured), ``e_A1`` ... [rad] (``e = y_d - y``, the paper's sign) and
 ``tau_ext_A1`` ... [Nm] (external joint torques; NaN in iterations recorded without them).
 
-Every file is written to a temporary name and renamed into place. An existing file is not
+Every file is written atomically (:mod:`controller.atomic`). An existing file is not
 replaced unless ``overwrite`` is given: :class:`ExportExistsError` names it and nothing is
 written.
 """
@@ -35,10 +35,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import secrets
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -47,6 +45,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from controller import atomic
 from controller.errors import ControllerError
 from controller.store import IterationRecord, Run
 
@@ -266,15 +265,6 @@ def _select(run: Run, iterations: tuple[int, int] | None) -> tuple[list[int], li
     return chosen, [k for k in range(first, last + 1) if k not in held]
 
 
-def _atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
 def _write_csv(path: Path, columns: dict[str, NDArray[Any]]) -> None:
     names = list(columns)
     integer = {name for name, values in columns.items() if values.dtype.kind in "iu"}
@@ -292,7 +282,7 @@ def _write_csv(path: Path, columns: dict[str, NDArray[Any]]) -> None:
                     + "\n"
                 )
 
-    _atomic_write(path, write)
+    atomic.write_with(path, write)
 
 
 def _float_text(value: float) -> str:
@@ -305,7 +295,7 @@ def _write_parquet(path: Path, columns: dict[str, NDArray[Any]], metadata: dict[
 
     table = pa.table({name: pa.array(values) for name, values in columns.items()})
     table = table.replace_schema_metadata({k.encode(): v.encode() for k, v in metadata.items()})
-    _atomic_write(path, lambda target: pq.write_table(table, str(target)))
+    atomic.write_with(path, lambda target: pq.write_table(table, str(target)))
 
 
 def _concatenate(tables: Iterable[dict[str, NDArray[Any]]]) -> dict[str, NDArray[Any]]:
@@ -344,7 +334,7 @@ def _write_mat(
     content["range_of_motion_rad"] = np.stack(
         [metrics[f"range_of_motion_rad_{joint}"] for joint in JOINTS], axis=1
     )
-    _atomic_write(
+    atomic.write_with(
         path,
         lambda target: savemat(target, content, do_compression=True, oned_as="column"),
     )
@@ -409,7 +399,7 @@ def export_run(
     sidecar = json.dumps(
         _finite(_sidecar(run, records, missing, fmt)), indent=2, sort_keys=True, allow_nan=False
     )
-    _atomic_write(paths[0], lambda target: target.write_text(sidecar + "\n", encoding="utf-8"))
+    atomic.write_with(paths[0], lambda target: target.write_text(sidecar + "\n", encoding="utf-8"))
     if fmt == "csv":
         for record, path in zip(records, paths[1:], strict=False):
             _write_csv(path, iteration_table(record, np.asarray(t)))

@@ -28,8 +28,6 @@ import csv
 import html
 import io
 import json
-import os
-import secrets
 import subprocess
 import sys
 import threading
@@ -43,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from controller import atomic
 from controller.errors import ControllerError
 from controller.log import get_logger
 from controller.movement_metrics import MovementMetrics, measure_movement
@@ -216,20 +215,6 @@ def render_convergence(data: ConvergenceData) -> bytes:
     return buffer.getvalue()
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path``, fsync it, and move it into place: a
-    reader (or a crash) sees the old file or the new one, never part of one."""
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}-{secrets.token_hex(4)}")
-    try:
-        with temporary.open("wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, path)
-    finally:
-        temporary.unlink(missing_ok=True)
-
-
 def write_convergence_plot(run: Run) -> Path:
     """Draw the convergence plot of every completed iteration into the run's folder.
 
@@ -242,7 +227,7 @@ def write_convergence_plot(run: Run) -> Path:
         ``<run folder>/convergence.png``.
     """
     path = run.path / CONVERGENCE_PNG
-    _write_atomic(path, convergence_png(run))
+    atomic.write_bytes(path, convergence_png(run))
     return path
 
 
@@ -415,7 +400,7 @@ class ConvergencePlotter:
             last = errors.decode(errors="replace").strip().splitlines()[-1:] or ["no message"]
             raise RuntimeError(f"drawing process exited {process.returncode}: {last[0]}")
         path = run.path / CONVERGENCE_PNG
-        _write_atomic(path, png)
+        atomic.write_bytes(path, png)
         return path
 
     def close(self) -> None:
@@ -666,13 +651,13 @@ def write_report(run: Run, out: Path) -> ReportResult:
     png_path = out / f"{run.run_id}-convergence.png"
     table_path = out / f"{run.run_id}-joints.csv"
     html_path = out / f"{run.run_id}-report.html"
-    _write_atomic(png_path, png)
+    atomic.write_bytes(png_path, png)
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=list(joints[0]))
     writer.writeheader()
     writer.writerows(joints)
-    _write_atomic(table_path, buffer.getvalue().encode("utf-8"))
-    _write_atomic(html_path, _page(run, view, png, joints).encode("utf-8"))
+    atomic.write_bytes(table_path, buffer.getvalue().encode("utf-8"))
+    atomic.write_bytes(html_path, _page(run, view, png, joints).encode("utf-8"))
     return ReportResult(html=html_path, png=png_path, table=table_path)
 
 

@@ -11,12 +11,11 @@ Layout under ``state_dir``::
                                        optional tau_ext (T, 7) Nm, optional movement/<field>,
                                        meta (JSON: k, timing, guard, law scalars), sha256
 
-Atomicity. Every file is written to a temporary file in its own directory, flushed, fsync'ed,
-then moved into place and the directory fsync'ed. An iteration file is moved with ``link`` +
-``unlink``, which fails if the name exists, so nothing is ever overwritten; the manifest is the one
-file rewritten, by atomic ``replace``. A new run is assembled in ``runs/.creating-*`` and renamed
-into place whole, so a run directory either is complete or does not exist. The file system must
-support hard links (ext4, xfs, btrfs and tmpfs do).
+Atomicity. Every file is written through :mod:`controller.atomic` (temporary file beside it,
+fsync, move, fsync of the directory). An iteration file is moved with no-overwrite (``link`` +
+``unlink``), so nothing is ever overwritten; the manifest is the one file rewritten, by atomic
+``replace``. A new run is assembled in ``runs/.creating-*`` and renamed into place whole, so a run
+directory either is complete or does not exist.
 
 Recovery. Opening a run removes leftover temporary files and validates every iteration file
 (loads, has the keys, shapes match the trajectory, the sha256 over all arrays matches, the
@@ -35,12 +34,11 @@ import errno
 import hashlib
 import io
 import json
-import os
 import re
 import secrets
 import shutil
 from collections.abc import Callable, Iterator, Mapping
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from importlib import metadata
@@ -51,6 +49,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from controller import atomic
 from controller.errors import ControllerError
 from controller.metrics import IterationMetrics
 from controller.movement_metrics import MovementMetrics
@@ -72,7 +71,6 @@ FORMAT = 1
 """Version of the file layout, written into every manifest and iteration file."""
 
 _ITERATION_NAME = re.compile(r"^(\d{6})\.npz$")
-_TEMPORARY_MARK = ".tmp-"
 _CREATING_PREFIX = ".creating-"
 _METRIC_FIELDS = ("max_error_rate", "max_abs_error_rad", "rms_error_rad")
 _LAW_PREFIX = "law/"
@@ -196,45 +194,17 @@ def _os_errors(message: str, path: Path) -> Iterator[None]:
         raise StoreError(f"{message}: {exc.strerror or exc}", path, exc.errno or errno.EIO) from exc
 
 
-def _fsync_directory(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _write_new_file(path: Path, data: bytes, *, replace: bool) -> None:
-    """Write ``data`` to ``path`` atomically: temporary file, fsync, move, fsync the directory.
+    """Write ``data`` to ``path`` atomically (:func:`controller.atomic.write_bytes`).
 
-    With ``replace=False`` the move is ``link`` + ``unlink`` and fails with RecordExistsError if
-    ``path`` exists. On any failure the temporary file is removed and nothing new is at ``path``.
+    With ``replace=False`` nothing is overwritten: RecordExistsError if ``path`` exists. Every
+    other OS failure is a StoreError; either way nothing new is at ``path``.
     """
-    directory = path.parent
-    temporary = directory / f".{path.name}{_TEMPORARY_MARK}{os.getpid()}-{secrets.token_hex(4)}"
-    try:
-        with _os_errors("cannot write", path):
-            fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)
-            try:
-                view = memoryview(data)
-                while view:
-                    view = view[os.write(fd, view) :]
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            if replace:
-                os.replace(temporary, path)
-            else:
-                try:
-                    os.link(temporary, path)
-                except FileExistsError as exc:
-                    raise RecordExistsError(
-                        "already stored, not overwritten", path, errno.EEXIST
-                    ) from exc
-            _fsync_directory(directory)
-    finally:
-        with suppress(OSError):
-            os.unlink(temporary)
+    with _os_errors("cannot write", path):
+        try:
+            atomic.write_bytes(path, data, overwrite=replace)
+        except atomic.TargetExistsError as exc:
+            raise RecordExistsError("already stored, not overwritten", path, errno.EEXIST) from exc
 
 
 def _json_default(value: Any) -> Any:
@@ -542,7 +512,7 @@ class Run:
         with _os_errors("cannot recover", self._iterations_dir):
             for directory in (self.path, self._iterations_dir):
                 for entry in sorted(directory.iterdir()):
-                    if entry.name.startswith(".") and _TEMPORARY_MARK in entry.name:
+                    if atomic.is_temporary(entry.name):
                         entry.unlink()
                         removed.append(entry)
             for entry in sorted(self._iterations_dir.iterdir()):
@@ -559,8 +529,8 @@ class Run:
                     continue
                 self._completed.add(k)
             if removed or quarantined:
-                _fsync_directory(self._iterations_dir)
-                _fsync_directory(self.path)
+                atomic.fsync_directory(self._iterations_dir)
+                atomic.fsync_directory(self.path)
         return RecoveryReport(tuple(quarantined), tuple(removed))
 
     def _quarantine(self, path: Path) -> Path:
@@ -826,10 +796,10 @@ class RunStore:
                 )
                 manifest_bytes = (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
                 _write_new_file(building / "manifest.json", manifest_bytes, replace=False)
-                _fsync_directory(building / "iterations")
-                _fsync_directory(building)
+                atomic.fsync_directory(building / "iterations")
+                atomic.fsync_directory(building)
                 building.rename(final)
-                _fsync_directory(self.runs_dir)
+                atomic.fsync_directory(self.runs_dir)
         finally:
             if building.exists():
                 shutil.rmtree(building, ignore_errors=True)

@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 import kstpy
+from controller import atomic
 from controller.config import Config, load_config
 from controller.engine import IterationAborted
 from controller.resources import SIM_CONFIG
@@ -174,30 +175,35 @@ class RunRecord:
         return int(self.y.shape[0])
 
     def save(self, path: Path) -> None:
-        """Write the record as one ``.npz`` (temporary file, then rename)."""
+        """Write the record as one ``.npz``, atomically (:mod:`controller.atomic`)."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with tmp.open("wb") as handle:
-            np.savez_compressed(
-                handle,
-                format=np.array(RECORD_FORMAT),
-                variant=np.array(self.variant),
-                trajectory=np.array(self.trajectory),
-                seed=np.array(self.seed),
-                y_d=self.y_d,
-                u=self.u,
-                y=self.y,
-                replay_y=self.replay_y,
-                replay_u=self.replay_u,
-                shift=np.array(self.shift),
-                saturated=self.saturated,
-                predicted_growth=self.predicted_growth,
-                identified_at=np.array(-1 if self.identified_at is None else self.identified_at),
-                iterations_planned=np.array(self.iterations_planned),
-                aborted=np.array(self.aborted),
-                wall_time_s=np.array(self.wall_time_s),
-            )
-        tmp.replace(path)
+
+        def write(temporary: Path) -> None:
+            # a file object, not a name: numpy would append ".npz" to the temporary name
+            with temporary.open("wb") as handle:
+                np.savez_compressed(
+                    handle,
+                    format=np.array(RECORD_FORMAT),
+                    variant=np.array(self.variant),
+                    trajectory=np.array(self.trajectory),
+                    seed=np.array(self.seed),
+                    y_d=self.y_d,
+                    u=self.u,
+                    y=self.y,
+                    replay_y=self.replay_y,
+                    replay_u=self.replay_u,
+                    shift=np.array(self.shift),
+                    saturated=self.saturated,
+                    predicted_growth=self.predicted_growth,
+                    identified_at=np.array(
+                        -1 if self.identified_at is None else self.identified_at
+                    ),
+                    iterations_planned=np.array(self.iterations_planned),
+                    aborted=np.array(self.aborted),
+                    wall_time_s=np.array(self.wall_time_s),
+                )
+
+        atomic.write_with(path, write)
 
     @classmethod
     def load(cls, path: Path) -> RunRecord:

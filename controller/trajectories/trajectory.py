@@ -2,20 +2,19 @@
 
 A :class:`JointTrajectory` is sampled at a fixed rate (30 Hz, the KST servo's period). It is
 saved as an uncompressed ``.npz`` with the arrays ``t`` (T,), ``q`` (T, 7), ``rate`` () and
-``source`` () (a string), written atomically: to a temporary file in the same folder, flushed
-and fsynced, then renamed over the target, and the folder fsynced, so that a crash leaves either
+``source`` () (a string), written atomically (:mod:`controller.atomic`): a crash leaves either
 the old file or the new one.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from controller import atomic
 
 __all__ = ["JointTrajectory", "sample_times"]
 
@@ -75,12 +74,10 @@ class JointTrajectory:
 
     def save(self, path: Path) -> None:
         """Write the trajectory to ``path`` (``.npz``) atomically."""
-        target = Path(path)
-        handle, temporary = tempfile.mkstemp(
-            prefix=f".{target.name}.", suffix=".tmp", dir=target.parent
-        )
-        try:
-            with os.fdopen(handle, "wb") as stream:
+
+        def write(temporary: Path) -> None:
+            # a file object, not a name: numpy would append ".npz" to the temporary name
+            with temporary.open("wb") as stream:
                 np.savez(
                     stream,
                     t=self.t,
@@ -88,17 +85,8 @@ class JointTrajectory:
                     rate=np.float64(self.rate),
                     source=np.str_(self.source),
                 )
-                stream.flush()
-                os.fsync(stream.fileno())
-            os.replace(temporary, target)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
-        directory = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
+
+        atomic.write_with(Path(path), write)
 
     @classmethod
     def load(cls, path: Path) -> JointTrajectory:
