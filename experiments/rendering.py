@@ -1,10 +1,18 @@
-"""The robot tables as Markdown and as a JSON document, from run records and their summaries."""
+"""The robot tables as Markdown and as a JSON document, from run records and their summaries.
+
+The law parameters shown are the records' own (:attr:`RunRecord.params`), never the current
+configuration's: records made earlier with other parameters render with the parameters they ran
+with. Records older than ``robot-run/3`` carry none, and render as "parameters not recorded". A
+variant whose records ran with different parameters is refused (:class:`MixedParametersError`):
+its medians over seeds would mix two laws.
+"""
 
 from __future__ import annotations
 
 import json
 import re
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,20 +36,139 @@ from experiments.variants import Variant
 __all__ = [
     "DOCUMENT_FORMAT",
     "JSON_DIGITS",
+    "NOT_RECORDED",
     "TABLE_ITERATIONS",
+    "MixedParametersError",
+    "RecordedParameters",
     "comparison_markdown",
     "document",
     "markdown",
+    "parameters_markdown",
+    "recorded_parameters",
     "to_json",
 ]
 
 FloatArray = NDArray[np.float64]
 
-DOCUMENT_FORMAT = "robot-tables/2"
+DOCUMENT_FORMAT = "robot-tables/3"
 JSON_DIGITS = 6
 """Significant digits of the floats in the JSON document."""
 TABLE_ITERATIONS = (5, 10, 20, 30, 40)
 """Iterations shown in the paper's Tables I and II."""
+NOT_RECORDED = "parameters not recorded"
+"""What the tables say for a variant whose records do not carry their law parameters."""
+
+
+class MixedParametersError(ValueError):
+    """The records of one variant ran with different law parameters."""
+
+
+@dataclass(frozen=True)
+class RecordedParameters:
+    """The law and parameters a variant's records ran with.
+
+    Attributes
+    ----------
+    law : str or None
+        The law of the registry; None when no record carries it.
+    params : dict or None
+        Parameters by configuration key (:attr:`RunRecord.params`); None when no record
+        carries them.
+    runs : int
+        Records of the variant.
+    unrecorded : int
+        Of those, the records without parameters (older than ``robot-run/3``).
+    """
+
+    law: str | None
+    params: dict[str, Any] | None
+    runs: int
+    unrecorded: int
+
+    def describe(self) -> str:
+        """One line for the tables: ``law: key value, ...`` or :data:`NOT_RECORDED`."""
+        if self.params is None:
+            return NOT_RECORDED
+        values = ", ".join(f"{key} {_parameter_text(v)}" for key, v in self.params.items())
+        missing = (
+            f" ({NOT_RECORDED} in {self.unrecorded} of {self.runs} runs)" if self.unrecorded else ""
+        )
+        return f"`{self.law}`: {values}{missing}"
+
+
+def _parameter_text(value: Any) -> str:
+    if isinstance(value, list):
+        return "[" + ", ".join(_parameter_text(item) for item in value) + "]"
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def recorded_parameters(records: Sequence[RunRecord]) -> dict[str, RecordedParameters]:
+    """Per variant, the law parameters its records ran with.
+
+    Parameters
+    ----------
+    records : the run records of the tables.
+
+    Returns
+    -------
+    variant name -> :class:`RecordedParameters`, in the order the variants first occur.
+
+    Raises
+    ------
+    MixedParametersError
+        If two records of one variant carry different laws or parameters; the message names the
+        variant, both runs and the keys that differ.
+    """
+    first: dict[str, RunRecord] = {}
+    runs: dict[str, int] = {}
+    unrecorded: dict[str, int] = {}
+    for record in records:
+        name = record.variant
+        runs[name] = runs.get(name, 0) + 1
+        unrecorded.setdefault(name, 0)
+        if record.params is None:
+            unrecorded[name] += 1
+            continue
+        seen = first.setdefault(name, record)
+        if (seen.law, seen.params) != (record.law, record.params):
+            raise MixedParametersError(_disagreement(seen, record))
+    return {
+        name: RecordedParameters(
+            law=first[name].law if name in first else None,
+            params=first[name].params if name in first else None,
+            runs=runs[name],
+            unrecorded=unrecorded[name],
+        )
+        for name in runs
+    }
+
+
+def _disagreement(a: RunRecord, b: RunRecord) -> str:
+    pa, pb = a.params or {}, b.params or {}
+    keys = [key for key in {**pa, **pb} if pa.get(key) != pb.get(key)]
+    differs = "; ".join(f"{key} {pa.get(key)!r} vs {pb.get(key)!r}" for key in keys)
+    if a.law != b.law:
+        differs = f"law {a.law!r} vs {b.law!r}" + (f"; {differs}" if differs else "")
+    return (
+        f"variant {a.variant}: the runs {a.trajectory} seed {a.seed} and {b.trajectory} seed "
+        f"{b.seed} ran with different law parameters ({differs}); render them apart "
+        "(--work-dir, --variants)"
+    )
+
+
+def parameters_markdown(parameters: Mapping[str, RecordedParameters]) -> str:
+    """The law parameters each variant ran with, as its records say, as a Markdown table."""
+    lines = [
+        "#### Law parameters as run (from the records)",
+        "",
+        "| variant | law and parameters |",
+        "|---|---|",
+        *(f"| `{name}` | {p.describe()} |" for name, p in parameters.items()),
+        "",
+    ]
+    return "\n".join(lines) + "\n"
 
 
 def _table_iterations(summaries: Summaries) -> list[int]:
@@ -178,11 +305,13 @@ def _per_seed_markdown(
 def markdown(
     summaries: Summaries,
     variants: Mapping[str, Variant],
+    parameters: Mapping[str, RecordedParameters],
     seeds: Sequence[int],
     rate_floor: float,
     patient: str,
 ) -> str:
-    """The tables as Markdown: one paper-style rate table per variant, then the summary."""
+    """The tables as Markdown: one paper-style rate table per variant (with the law parameters
+    its records ran with, :func:`recorded_parameters`), then the summary."""
     shown = _table_iterations(summaries)
     names = [v for v in variants if any(v in by_variant for by_variant in summaries.values())]
     lines = [
@@ -191,7 +320,12 @@ def markdown(
         "",
     ]
     for name in names:
-        lines += [f"#### {name}: max tracking error rate ({variants[name].label})", ""]
+        lines += [
+            f"#### {name}: max tracking error rate ({variants[name].label})",
+            "",
+            f"Parameters as run: {parameters[name].describe()}.",
+            "",
+        ]
         header = ["trajectory", "joint", *[f"k = {k}" for k in shown]]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for trajectory, by_variant in summaries.items():
@@ -273,7 +407,17 @@ def document(
     settings: Mapping[str, Any],
     rate_floor: float,
 ) -> dict[str, Any]:
-    """The JSON document: settings, variants, every run's per-iteration metrics, the tables."""
+    """The JSON document: settings, variants, every run's per-iteration metrics, the tables.
+
+    A variant's ``law`` and ``params`` are its records' (:func:`recorded_parameters`; ``params``
+    null and ``params_unrecorded`` = runs when they carry none), not the configuration's.
+
+    Raises
+    ------
+    MixedParametersError
+        If the records of one variant ran with different parameters.
+    """
+    parameters = recorded_parameters(records)
 
     def floats(array: FloatArray | None) -> Any:
         return None if array is None else np.asarray(array).tolist()
@@ -340,9 +484,24 @@ def document(
         "settings": dict(settings),
         "thresholds": {"max_error_rate": RATE_BOUND, "max_abs_error_deg": ABS_BOUND_DEG},
         "table_iterations": shown,
-        "variants": {name: variant.to_dict() for name, variant in variants.items()},
+        "variants": {
+            name: _variant_entry(
+                variant, parameters.get(name, RecordedParameters(None, None, 0, 0))
+            )
+            for name, variant in variants.items()
+        },
         "runs": runs,
         "tables": tables,
+    }
+
+
+def _variant_entry(variant: Variant, parameters: RecordedParameters) -> dict[str, Any]:
+    return {
+        "law": variant.law if parameters.law is None else parameters.law,
+        "params": parameters.params,
+        "params_unrecorded": parameters.unrecorded,
+        "initial_input": variant.initial_input,
+        "label": variant.label,
     }
 
 

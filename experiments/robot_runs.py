@@ -30,9 +30,12 @@ disturbance in every iteration.
 from __future__ import annotations
 
 import asyncio
+import json
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +44,7 @@ import kstpy
 from controller import atomic
 from controller.config import Config, load_config
 from controller.engine import IterationAborted
+from controller.laws import params_from_config, params_to_config
 from controller.resources import SIM_CONFIG
 from controller.safety import SafetyViolation
 from controller.session import LearningSession
@@ -55,6 +59,7 @@ __all__ = [
     "SIM_CONFIG",
     "RunRecord",
     "RunSpec",
+    "law_parameters",
     "lockstep_config",
     "run",
 ]
@@ -69,9 +74,10 @@ REPLY_TIMEOUT_PERIODS = 600
 reply here means a loaded machine, not a fault, and must not end a run. The configuration caps the
 key at 30 periods for a robot (the shipped ``sim.yaml`` has 15, a robot config 3), so the runs set
 it on the loaded configuration (:func:`lockstep_config`), never in a file the daemon reads."""
-RECORD_FORMAT = "robot-run/2"
-"""Format of a record file; ``robot-run/1`` (no prediction) still loads."""
-_OLD_FORMATS = ("robot-run/1",)
+RECORD_FORMAT = "robot-run/3"
+"""Format of a record file; ``robot-run/2`` (no law parameters) and ``robot-run/1`` (no
+prediction either) still load."""
+_OLD_FORMATS = ("robot-run/2", "robot-run/1")
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,13 @@ class RunRecord:
     aborted : str
         Why the run ended early ("" when it did not).
     wall_time_s : float
+    law : str or None
+        The law of the registry the run ran (None: not recorded, a record older than
+        ``robot-run/3``).
+    params : dict or None
+        Every parameter the law ran with, by configuration key, defaults included: what the
+        daemon's ``summary.json`` reports as ``params`` (:func:`law_parameters`). None: not
+        recorded.
     """
 
     variant: str
@@ -168,6 +181,8 @@ class RunRecord:
     iterations_planned: int
     aborted: str = ""
     wall_time_s: float = 0.0
+    law: str | None = None
+    params: dict[str, Any] | None = None
 
     @property
     def completed(self) -> int:
@@ -201,6 +216,8 @@ class RunRecord:
                     iterations_planned=np.array(self.iterations_planned),
                     aborted=np.array(self.aborted),
                     wall_time_s=np.array(self.wall_time_s),
+                    law=np.array("" if self.law is None else self.law),
+                    params=np.array("" if self.params is None else json.dumps(self.params)),
                 )
 
         atomic.write_with(path, write)
@@ -224,6 +241,8 @@ class RunRecord:
                 else np.full((completed, joints), np.nan)
             )
             identified_at = int(data["identified_at"]) if "identified_at" in data else -1
+            law = str(data["law"]) if "law" in data else ""
+            params = str(data["params"]) if "params" in data else ""
             return cls(
                 variant=str(data["variant"]),
                 trajectory=str(data["trajectory"]),
@@ -240,7 +259,21 @@ class RunRecord:
                 iterations_planned=int(data["iterations_planned"]),
                 aborted=str(data["aborted"]),
                 wall_time_s=float(data["wall_time_s"]),
+                law=law or None,
+                params=json.loads(params) if params else None,
             )
+
+
+def law_parameters(law: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """Every parameter of ``law`` that ``params`` sets or leaves at its default, by
+    configuration key: what the daemon's ``summary.json`` reports as the law's ``params``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`controller.laws.params_from_config` (unknown key, value out of range).
+    """
+    return params_to_config(params_from_config(law, params))
 
 
 def lockstep_config(config: Config) -> Config:
@@ -345,6 +378,8 @@ async def _run_async(spec: RunSpec, config: Config) -> RunRecord:
         identified_at=identified_at,
         iterations_planned=spec.iterations,
         aborted=aborted,
+        law=variant.law,
+        params=law_parameters(variant.law, params),
     )
 
 

@@ -41,8 +41,15 @@ import numpy as np
 from controller.config import load_config
 from controller.metrics import iteration_metrics
 from experiments.provenance import git_commit
-from experiments.rendering import comparison_markdown, document, markdown, to_json
-from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, run
+from experiments.rendering import (
+    comparison_markdown,
+    document,
+    markdown,
+    parameters_markdown,
+    recorded_parameters,
+    to_json,
+)
+from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, law_parameters, run
 from experiments.statistics import Summaries, summarise, worst_floors
 from experiments.variants import (
     REPLAY_VARIANT,
@@ -94,7 +101,8 @@ def _specs(args: argparse.Namespace, variants: Mapping[str, Variant]) -> list[Ru
 
 
 def _recorded(spec: RunSpec) -> bool:
-    """Whether the work folder already holds this run's record, made with the same settings."""
+    """Whether the work folder already holds this run's record, made with the same settings and
+    the same law parameters (a record that does not say its parameters is run again)."""
     if not spec.path.is_file():
         return False
     try:
@@ -105,6 +113,8 @@ def _recorded(spec: RunSpec) -> bool:
         record.iterations_planned == spec.iterations
         and record.replay_y.shape[0] == spec.replay_iterations
         and (spec.samples is None or record.y_d.shape[0] == spec.samples)
+        and record.law == spec.variant.law
+        and record.params == law_parameters(spec.variant.law, spec.variant.params)
     )
 
 
@@ -236,6 +246,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     records = [
         RunRecord.load(spec.path) for spec in specs if not args.render_only or spec.path.is_file()
     ]
+    # the parameters each variant ran with, from its records (not from --config); refused
+    # before anything is written if one variant's records disagree
+    parameters = recorded_parameters(records)
     summaries: Summaries = {}
     for trajectory in args.trajectories:
         summaries[trajectory] = {}
@@ -267,7 +280,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     (args.out / "tables.md").write_text(
         comparison_markdown(summaries, variants)
         + "\n"
-        + markdown(summaries, variants, seeds, rate_floor, PATIENT)
+        + parameters_markdown(parameters)
+        + "\n"
+        + markdown(summaries, variants, parameters, seeds, rate_floor, PATIENT)
     )
     doc = document(records, summaries, variants, settings, rate_floor)
     (args.out / "tables.json").write_text(to_json(doc))

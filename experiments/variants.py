@@ -43,7 +43,8 @@ class Variant:
     initial_input : {"posture", "desired"}
         u_1: the paper's constant posture of the task, or the desired trajectory.
     label : str
-        One line for tables and legends.
+        One line for tables and legends; it names no parameter value (the tables show the
+        parameters each record ran with).
     """
 
     name: str
@@ -51,21 +52,6 @@ class Variant:
     params: Mapping[str, Any]
     initial_input: str
     label: str
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain types, for the JSON document."""
-        return {
-            "law": self.law,
-            "params": {key: _plain(value) for key, value in self.params.items()},
-            "initial_input": self.initial_input,
-            "label": self.label,
-        }
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, tuple | list):
-        return [_plain(item) for item in value]
-    return value
 
 
 _UCHAILC_KEYS = ("beta1", "beta2", "beta3", "beta4", "delta1", "delta2", "delta3", "delta4")
@@ -95,16 +81,14 @@ VARIANTS: dict[str, Variant] = {
             "mfailc",
             _MFAILC_PAPER_GAIN,
             "desired",
-            f"MFAILC, Hou-style steps at the gain Table I implies (phi1 {PAPER_GAIN_PHI1:g}), "
-            "u_1 = y_d",
+            "MFAILC, Hou-style steps at the gain Table I implies, u_1 = y_d",
         ),
         Variant(
             "mfailc_paper_gain_posture",
             "mfailc",
             _MFAILC_PAPER_GAIN,
             "posture",
-            f"MFAILC, Hou-style steps at the gain Table I implies (phi1 {PAPER_GAIN_PHI1:g}), "
-            "the paper's u_1 (Table I)",
+            "MFAILC, Hou-style steps at the gain Table I implies, the paper's u_1 (Table I)",
         ),
         Variant(
             "uchailc_paper_posture",

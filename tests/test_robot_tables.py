@@ -11,18 +11,24 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 
+from controller.config import load_config
+from controller.laws import params_from_config, params_to_config
 from controller.laws.identification import binary_dither
 from controller.metrics import iteration_metrics
 from experiments import robot_tables
-from experiments.robot_runs import RunRecord
+from experiments.rendering import MixedParametersError
+from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec
 from experiments.statistics import run_growth
-from experiments.variants import REPLAY_VARIANT
+from experiments.variants import PAPER_GAIN_PHI1, REPLAY_VARIANT, catalogue
 
 VARIANTS = ("uchailc_paper_posture", "mfailc", "mfailc_paper_gain")
 # the fixture's real runs take minutes on a loaded machine (simulator start-up, lockstep physics)
@@ -147,7 +153,7 @@ def test_floor_is_the_replays_spread_about_their_mean(experiment: dict[str, Any]
 
 def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
     doc = experiment["json"]
-    assert doc["format"] == "robot-tables/2"
+    assert doc["format"] == "robot-tables/3"
     assert set(doc) == {
         "format",
         "settings",
@@ -180,6 +186,7 @@ def test_json_schema_is_as_documented(experiment: dict[str, Any]) -> None:
     assert set(doc["variants"]["uchailc_paper_posture"]) == {
         "law",
         "params",
+        "params_unrecorded",
         "initial_input",
         "label",
     }
@@ -315,3 +322,145 @@ def test_figures_render_from_the_records(experiment: dict[str, Any], tmp_path: P
     assert all((tmp_path / name).stat().st_size < 300_000 for name in names)
     rendered = json.loads((tmp_path / "tables.json").read_text())
     assert rendered["runs"] == experiment["json"]["runs"]
+
+
+# --- the law parameters a record ran with -----------------------------------------------------
+
+
+def _render(work: Path, out: Path, *extra: str) -> dict[str, Any]:
+    """``--render-only`` of the fixture's variants from ``work`` into ``out``; the JSON."""
+    status = robot_tables.main(
+        [
+            "--seeds",
+            "1",
+            "--iterations",
+            str(ITERATIONS),
+            "--samples",
+            str(SAMPLES),
+            "--variants",
+            *VARIANTS,
+            "--out",
+            str(out),
+            "--work-dir",
+            str(work),
+            "--render-only",
+            "--no-figures",
+            *extra,
+        ]
+    )
+    assert status == 0
+    document: dict[str, Any] = json.loads((out / "tables.json").read_text())
+    return document
+
+
+def _copy_records(experiment: dict[str, Any], work: Path) -> None:
+    work.mkdir()
+    for path in experiment["work"].glob("*.npz"):
+        shutil.copy(path, work / path.name)
+
+
+def _as_robot_run_2(path: Path) -> None:
+    """Rewrite a record as a ``robot-run/2`` file wrote it: no law, no parameters."""
+    with np.load(path) as data:
+        arrays = {key: data[key] for key in data.files if key not in ("law", "params")}
+    arrays["format"] = np.array("robot-run/2")
+    np.savez_compressed(path, **arrays)
+
+
+def test_every_record_carries_every_parameter_its_law_ran_with(
+    experiment: dict[str, Any],
+) -> None:
+    known = catalogue(load_config(SIM_CONFIG).laws)
+    for trajectory in ("circle", "drinking"):
+        for name in VARIANTS:
+            record = _record(experiment["work"], trajectory, name)
+            variant = known[name]
+            assert record.law == variant.law
+            # as the daemon's summary.json reports them: the law's whole parameter set
+            assert record.params == params_to_config(
+                params_from_config(variant.law, variant.params)
+            )
+    paper_gain = _record(experiment["work"], "circle", "mfailc_paper_gain")
+    assert paper_gain.params is not None
+    assert paper_gain.params["phi1"] == PAPER_GAIN_PHI1 == 7.35
+    configured = _record(experiment["work"], "circle", "mfailc")
+    assert configured.params is not None
+    assert configured.params["phi1"] == load_config(SIM_CONFIG).laws["mfailc"]["phi1"]
+
+
+def test_the_tables_show_the_parameters_of_the_records(experiment: dict[str, Any]) -> None:
+    doc = experiment["json"]
+    for name in VARIANTS:
+        record = _record(experiment["work"], "circle", name)
+        assert doc["variants"][name]["law"] == record.law
+        assert doc["variants"][name]["params"] == record.params
+        assert doc["variants"][name]["params_unrecorded"] == 0
+    assert (
+        "| `mfailc_paper_gain` | `mfailc`: eta 1, mu 1, rho 0.6, lam 0.01, phi1 7.35,"
+        in (experiment["markdown"])
+    )
+
+
+def test_render_only_takes_the_parameters_from_the_records_not_the_config(
+    experiment: dict[str, Any], tmp_path: Path
+) -> None:
+    text = yaml.safe_load(SIM_CONFIG.read_text())
+    ran_with = text["laws"]["mfailc"]["phi1"]
+    text["laws"]["mfailc"]["phi1"] = ran_with * 3.0
+    config = tmp_path / "later.yaml"
+    config.write_text(yaml.safe_dump(text))
+    doc = _render(experiment["work"], tmp_path / "out", "--config", str(config))
+    assert doc["variants"]["mfailc"]["params"]["phi1"] == ran_with
+    assert doc["variants"]["mfailc"]["params"] == experiment["json"]["variants"]["mfailc"]["params"]
+    markdown = (tmp_path / "out" / "tables.md").read_text()
+    assert f"phi1 {ran_with:g}," in markdown
+    assert f"phi1 {ran_with * 3.0:g}," not in markdown
+
+
+def test_records_without_parameters_render_as_not_recorded(
+    experiment: dict[str, Any], tmp_path: Path
+) -> None:
+    work = tmp_path / "work"
+    _copy_records(experiment, work)
+    for path in work.glob("*.npz"):
+        _as_robot_run_2(path)
+    old = RunRecord.load(work / "circle-mfailc-seed0.npz")
+    assert (old.law, old.params) == (None, None)
+    doc = _render(work, tmp_path / "out")
+    for name in VARIANTS:
+        assert doc["variants"][name]["params"] is None
+        assert doc["variants"][name]["params_unrecorded"] == 2
+    markdown = (tmp_path / "out" / "tables.md").read_text()
+    assert "| `mfailc` | parameters not recorded |" in markdown
+    assert markdown.count("Parameters as run: parameters not recorded.") == len(VARIANTS)
+    assert "phi1" not in markdown
+
+
+def test_a_variant_whose_records_ran_with_other_parameters_is_refused(
+    experiment: dict[str, Any], tmp_path: Path
+) -> None:
+    work, out = tmp_path / "work", tmp_path / "out"
+    _copy_records(experiment, work)
+    path = work / "drinking-mfailc-seed0.npz"
+    record = RunRecord.load(path)
+    assert record.params is not None
+    replace(record, params={**record.params, "phi1": 2.0}).save(path)
+    with pytest.raises(MixedParametersError, match=r"variant mfailc: .* \(phi1 1\.0 vs 2\.0\)"):
+        _render(work, out)
+    assert not (out / "tables.json").exists()
+
+
+def test_reuse_keeps_a_record_only_if_it_ran_with_the_same_parameters(
+    experiment: dict[str, Any], tmp_path: Path
+) -> None:
+    variant = catalogue(load_config(SIM_CONFIG).laws)["mfailc"]
+    spec = RunSpec(
+        variant, "circle", 0, ITERATIONS, experiment["work"], samples=SAMPLES, replay_iterations=2
+    )
+    assert robot_tables._recorded(spec)
+    other = replace(variant, params={**variant.params, "phi1": 2.0})
+    assert not robot_tables._recorded(replace(spec, variant=other))
+    work = tmp_path / "work"
+    _copy_records(experiment, work)
+    _as_robot_run_2(work / spec.path.name)
+    assert not robot_tables._recorded(replace(spec, out_dir=work))
