@@ -13,24 +13,29 @@ are made then, from the law's state. The run continues without any intervention,
 is measured afterwards per joint as exp(slope) of log RMS error over a window of iterations
 (:func:`controller.laws.predictor.measured_growth`).
 
-Cases and what is compared:
+Cases and what is compared (every case, the daemon's predicted growth first):
 
-* ``uchailc-paper`` (the paper's parameters, its u_1): the asymptotic growth ρ* (the frozen law's
-  iteration-domain characteristic roots) against the growth measured over k = 12..25, once the
-  growing mode dominates.
-* ``uchailc`` (the registry's law at its defaults, u_1 = y_d): the projected growth from the
-  measured error of k = 1 against the growth measured over k = 3..12.
-* ``mfailc phi1=7.3`` and ``mfailc phi1=3`` (Hou's steps η = μ = 1, ρ = 0.6, λ = 0.01, the
-  paper's u_1): the projected growth (the frozen map run forward from the measured error of k = 2)
-  against the growth measured over k = 3..12, while the error is far above the noise floor. ρ* is
-  printed too: for a converging law it is its slowest mode (near Nyquist, where the servo barely
-  responds), which carries almost none of the error.
+* ``predicted``: the daemon's figure (:func:`controller.laws.predictor.projected_growth`, as
+  :class:`controller.stability.StabilityMonitor` computes it): the frozen map run forward from the
+  error of the identification iteration k through the engine's guard, with a fresh error of the
+  identification's residual size per iteration, measured over k + 11 .. k + 24 (12-25 after
+  k = 1, 13-26 after the paper's constant u_1), against the growth measured over the same window.
+* ``uchailc-paper`` (the paper's parameters; u_1 = y_d, and its posture u_1): also the asymptotic
+  growth (the frozen law's iteration-domain characteristic roots, no guard) against the growth
+  measured over the same window.
+* ``uchailc`` (the registry's law at its defaults, u_1 = y_d), ``mfailc phi1=7.3`` and
+  ``mfailc phi1=3`` (Hou's steps η = μ = 1, ρ = 0.6, λ = 0.01, u_1 = y_d): also the noise-free
+  projection from the measured error of the identification iteration, against the growth measured
+  over k = 3..12, while the error is far above the noise floor.
+
+``--patient none`` runs the same cases without the patient (the simulator's ``--patient``).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import sys
 import time
@@ -48,11 +53,17 @@ from controller.laws import law_from_config
 from controller.laws.alignment import advance
 from controller.laws.identification import binary_dither, identify_iteration
 from controller.laws.mfailc import Mfailc
-from controller.laws.predictor import measured_growth, predict_stability, project_errors
+from controller.laws.predictor import (
+    PROJECTION_WINDOW,
+    measured_growth,
+    predict_stability,
+    project_errors,
+    projected_growth,
+)
 from controller.laws.uchailc import Uchailc
 from controller.metrics import iteration_metrics
 from controller.resources import SIM_CONFIG
-from controller.safety import SafetyLimits
+from controller.safety import GuardPolicy, SafetyLimits, guard_input
 from controller.simulator import start_simulator
 from controller.trajectories import initial_input, load_trajectory
 from kstpy.models import load_model
@@ -79,26 +90,36 @@ PAPER = {
 
 @dataclass(frozen=True)
 class Case:
-    """One law, how long it runs, and which prediction is compared over which window."""
+    """One law, how long it runs, and which prediction is compared over which window.
+
+    ``compare`` is ``"predicted"`` (the daemon's figure: the projection through the guard with
+    the fresh noise, over k + 11 .. k + 24 after the identification iteration k, which sets the
+    window), ``"asymptotic"`` (against ``window``) or ``"projected"`` (noise-free, no guard,
+    over ``window``)."""
 
     name: str
     law: str
     params: dict[str, Any]
     iterations: int
-    compare: str  # "asymptotic" or "projected"
-    window: tuple[int, int]  # 1-based iterations, inclusive
+    compare: tuple[str, ...]
+    window: tuple[int, int]  # 1-based iterations, inclusive (asymptotic, projected)
     initial_input: str = "desired"
 
 
+ASYMPTOTIC = ("predicted", "asymptotic")
+PROJECTED = ("predicted", "projected")
 CASES = (
-    Case("uchailc-paper", "uchailc-paper", PAPER, 25, "asymptotic", (12, 25)),
-    Case(
-        "uchailc-paper, posture u_1", "uchailc-paper", PAPER, 25, "asymptotic", (12, 25), "posture"
-    ),
-    Case("uchailc", "uchailc", {}, 12, "projected", (3, 12)),
-    Case("mfailc phi1=7.3", "mfailc", {**HOU, "phi1": 7.3}, 12, "projected", (3, 12)),
-    Case("mfailc phi1=3", "mfailc", {**HOU, "phi1": 3.0}, 12, "projected", (3, 12)),
+    Case("uchailc-paper", "uchailc-paper", PAPER, 25, ASYMPTOTIC, (12, 25)),
+    Case("uchailc-paper, posture u_1", "uchailc-paper", PAPER, 26, ASYMPTOTIC, (13, 26), "posture"),
+    Case("uchailc", "uchailc", {}, 25, PROJECTED, (3, 12)),
+    Case("mfailc phi1=7.3", "mfailc", {**HOU, "phi1": 7.3}, 25, PROJECTED, (3, 12)),
+    Case("mfailc phi1=3", "mfailc", {**HOU, "phi1": 3.0}, 25, PROJECTED, (3, 12)),
 )
+
+
+def saturated(u: np.ndarray, start: np.ndarray, limits: SafetyLimits) -> np.ndarray:
+    """``u`` (T, 7) rad as the engine's guard sends it from ``start`` (7,) rad (saturate)."""
+    return guard_input(u, start, limits, GuardPolicy.SATURATE)[0]
 
 
 async def learning_run(
@@ -166,9 +187,19 @@ async def learning_run(
                 state = state.with_model(response.markov, response.noise_std)
                 stability = predict_stability(law, state, response)
                 projected = project_errors(law, state, y, response, window[1] - k)
+                # the engine's guard as configs/sim.yaml has it (guard_policy: saturate)
+                guard = functools.partial(saturated, start=np.asarray(data.y[0]), limits=limits)
+
+                started = time.process_time()
+                predicted = projected_growth(
+                    law, state, y, response, guard=guard, noise=response.noise_std
+                )
                 prediction = {
                     "asymptotic": stability.per_joint,
                     "projected": measured_growth(projected, window[0] - k, window[1] - k),
+                    "predicted": predicted,
+                    "predicted_window": [k + w for w in PROJECTION_WINDOW],
+                    "predicted_cpu_s": time.process_time() - started,
                     "residual": response.residual,
                     "reliable": response.reliable,
                 }
@@ -195,13 +226,18 @@ async def learning_run(
 
 
 def on_simulator(
-    seed: int, log_dir: Path, run: Callable[[tuple[str, int]], Any], realism: str = "lab"
+    seed: int,
+    log_dir: Path,
+    run: Callable[[tuple[str, int]], Any],
+    realism: str = "lab",
+    patient: str = "stroke-mild",
 ) -> Any:
-    """``run((host, port))`` against a fresh lockstep simulator with the stroke-mild patient at
-    the realism level ``realism`` (the simulator's default ``lab``)."""
+    """``run((host, port))`` against a fresh lockstep simulator with the patient ``patient`` (the
+    stroke-mild one by default) at the realism level ``realism`` (the simulator's default
+    ``lab``)."""
     simulator = start_simulator(
         "--host", "127.0.0.1", "--clock", "lockstep", "--arm", "dynamic",
-        "--patient", "stroke-mild", "--seed", str(seed), "--realism", realism,
+        "--patient", patient, "--seed", str(seed), "--realism", realism,
         log_path=log_dir / f"simulator-{seed}.log", startup_timeout=STARTUP_TIMEOUT_S,
     )  # fmt: skip
     try:
@@ -210,8 +246,11 @@ def on_simulator(
         simulator.stop()
 
 
-def run_case(case: Case, seed: int, log_dir: Path, save_dir: Path | None) -> dict[str, Any]:
-    """One case on its own simulator process; the growth measured over the case's window."""
+def run_case(
+    case: Case, seed: int, log_dir: Path, save_dir: Path | None, patient: str = "stroke-mild"
+) -> dict[str, Any]:
+    """One case on its own simulator process; the growth measured over the case's window and
+    over the predicted growth's."""
     result = on_simulator(
         seed,
         log_dir,
@@ -221,6 +260,7 @@ def run_case(case: Case, seed: int, log_dir: Path, save_dir: Path | None) -> dic
                 case.window,
             )
         ),
+        patient=patient,
     )  # fmt: skip
     if save_dir is not None:
         save_dir.mkdir(parents=True, exist_ok=True)
@@ -228,14 +268,18 @@ def run_case(case: Case, seed: int, log_dir: Path, save_dir: Path | None) -> dic
         np.savez(
             save_dir / f"{name}-seed{seed}.npz", u=result["u"], y=result["y"], y_d=result["y_d"]
         )
-    measured = measured_growth(result["norms"], case.window[0] - 1, case.window[1] - 1)
+    first, last = result["predicted_window"]
     return {
-        "measured": measured,
+        "measured": measured_growth(result["norms"], case.window[0] - 1, case.window[1] - 1),
+        "measured_predicted_window": measured_growth(result["norms"], first - 1, last - 1),
         **{
             k: result[k]
-            for k in ("identified_at", "asymptotic", "projected", "residual", "reliable")
+            for k in (
+                "identified_at", "asymptotic", "projected", "predicted", "predicted_window",
+                "predicted_cpu_s", "residual", "reliable",
+            )
         },
-    }
+    }  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -245,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-dir", type=Path, default=Path("runs/bench_predictor"))
     parser.add_argument("--save-dir", type=Path, default=None, help="write each run's u, y")
     parser.add_argument("--cases", nargs="+", default=None, help="names of the cases to run")
+    parser.add_argument("--patient", default="stroke-mild", help="the simulator's patient")
     args = parser.parse_args(argv)
     rows: list[dict[str, Any]] = []
     worst = 0.0
@@ -256,15 +301,24 @@ def main(argv: list[str] | None = None) -> int:
         for seed in args.seeds:
             started = time.monotonic()
             sys.stdout.flush()
-            result = run_case(case, seed, args.log_dir, args.save_dir)
-            predicted = result[case.compare]
-            for joint in range(7):
-                diff = float(predicted[joint] - result["measured"][joint])
-                worst = max(worst, abs(diff))
+            result = run_case(case, seed, args.log_dir, args.save_dir, args.patient)
+            for compared in case.compare:
+                predicted = result[compared]
+                measured = result[
+                    "measured_predicted_window" if compared == "predicted" else "measured"
+                ]
+                first, last = result["predicted_window"] if compared == "predicted" else case.window
+                for joint in range(7):
+                    diff = float(predicted[joint] - measured[joint])
+                    worst = max(worst, abs(diff))
+                    print(
+                        f"| {case.name} | {seed} | {compared} | {first}-{last} | A{joint + 1} "
+                        f"| {predicted[joint]:.3f} | {measured[joint]:.3f} | {diff:+.3f} |"
+                    )
                 print(
-                    f"| {case.name} | {seed} | {case.compare} | {case.window[0]}-{case.window[1]}"
-                    f" | A{joint + 1} | {predicted[joint]:.3f} | {result['measured'][joint]:.3f}"
-                    f" | {diff:+.3f} |"
+                    f"| {case.name} | {seed} | {compared} | {first}-{last} | worst joint "
+                    f"| {predicted.max():.3f} | {measured.max():.3f} "
+                    f"| {predicted.max() - measured.max():+.3f} |"
                 )
             rows.append(
                 {
@@ -278,8 +332,8 @@ def main(argv: list[str] | None = None) -> int:
             )
             print(
                 f"<!-- {case.name} seed {seed}: asymptotic max {max(result['asymptotic']):.3f},"
-                f" fit residual {np.round(result['residual'], 2).tolist()},"
-                f" {time.monotonic() - started:.0f} s -->"
+                f" fit residual {np.round(result['residual'], 2).tolist()}, predicted growth"
+                f" {result['predicted_cpu_s']:.2f} s CPU, {time.monotonic() - started:.0f} s -->"
             )
     print(f"largest |predicted - measured| = {worst:.3f} (goal <= 0.05)")
     if args.json is not None:

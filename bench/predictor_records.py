@@ -60,9 +60,16 @@ def joints(values: np.ndarray) -> str:
 
 
 def replayed_windows(
-    record: RunRecord, config_path: Path, windows: list[tuple[int, int]]
+    record: RunRecord,
+    config_path: Path,
+    windows: list[tuple[int, int]],
+    every_update: bool = False,
 ) -> dict[str, np.ndarray] | None:
-    """The law re-run on the record (see the module docstring); None for a law without a map."""
+    """The law re-run on the record (see the module docstring); None for a law without a map.
+
+    With ``every_update`` the replay goes on to the record's last iteration and ``"after each
+    update"`` holds the worst joint's predicted growth after every update (K,), NaN before the
+    identification: what the daemon would have said, and so where it would have stopped."""
     config = load_config(config_path)
     variant = catalogue(config.laws)[record.variant]
     law = law_from_config(variant.law, dict(variant.params), n_joints=record.y_d.shape[1])
@@ -79,13 +86,21 @@ def replayed_windows(
         np.asarray(initial_input(trajectory, variant.initial_input)), record.y_d
     )
     out: dict[str, np.ndarray] = {}
+    after = np.full(record.completed, np.nan)
     for k in range(record.completed):
         dither = monitor.dither(law, state)
         data = SimpleNamespace(u_sent=record.u[k], y=record.y[k])
         told, y = monitor.learning_data(law, state, data, dither)  # type: ignore[arg-type]
         response = monitor.response
-        if response is not None and monitor.identified_at == k + 1:
+        if response is not None and monitor.identified_at != k + 1:
+            state = law.update(told, y)
+            if every_update:
+                growth = monitor.evaluate(law, state).predicted_growth
+                after[k] = np.nan if growth is None else growth
+            continue
+        if response is not None:
             stability = monitor.evaluate(law, law.update(told, y))
+            after[k] = np.nan if stability.predicted_growth is None else stability.predicted_growth
             out["asymptotic again"] = np.asarray(stability.asymptotic_per_joint)
             out["predicted (the daemon's now)"] = np.asarray(stability.per_joint)
             last = max(w[1] for w in windows)
@@ -99,8 +114,11 @@ def replayed_windows(
                 out[f"window {first}-{end}, guard"] = measured_growth(
                     guarded, first - k - 1, end - k - 1
                 )
-            return out
+            if not every_update:
+                return out
         state = law.update(told, y)
+    if every_update:
+        out["after each update"] = after
     return out
 
 
@@ -110,7 +128,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--windows", type=window, nargs="+", default=[(2, 12), (12, 25)])
     parser.add_argument("--replay", action="store_true", help="re-run the law (MFAILC, UCHAILC)")
     parser.add_argument("--config", type=Path, default=SIM_CONFIG)
+    parser.add_argument(
+        "--every-update", action="store_true",
+        help="with --replay: predict after every update to the end of the record",
+    )  # fmt: skip
+    parser.add_argument(
+        "--table", type=window, default=None, metavar="W",
+        help="with --replay: end with a markdown row per record, predicted against measured over W",
+    )  # fmt: skip
     args = parser.parse_args(argv)
+    rows: list[str] = []
     for path in args.records:
         record = RunRecord.load(path)
         print(f"{path.name}: {record.variant}, {record.trajectory}, seed {record.seed}, "
@@ -130,10 +157,45 @@ def main(argv: list[str] | None = None) -> int:
             saturated = record.saturated[first_k - 1 : last_k].tolist()
             print(f"  measured {first_k}-{last_k}: {joints(growth)}; guard {saturated}")
         if args.replay:
-            replayed = replayed_windows(record, args.config, args.windows)
+            replayed = replayed_windows(record, args.config, args.windows, args.every_update)
             for name, values in (replayed or {}).items():
-                print(f"  {name}: {joints(values)}")
+                if name != "after each update":
+                    print(f"  {name}: {joints(values)}")
+            if replayed and "after each update" in replayed:
+                after = replayed["after each update"]
+                margin = load_config(args.config).safety.predicted_growth_margin
+                over = np.flatnonzero(after > 1.0 + margin)
+                known = np.flatnonzero(np.isfinite(after))
+                first_over = f"first after k = {over[0] + 1}" if over.size else "never"
+                print(f"  predicted after each update (worst joint): {np.nanmin(after):.3f}"
+                      f"-{np.nanmax(after):.3f}, last {after[known[-1]]:.3f}; above 1 + "
+                      f"{margin:g} after {over.size} of {known.size} updates, "
+                      f"{first_over}")  # fmt: skip
+            measured = None if args.table is None else run_growth(record, args.table)
+            if replayed and measured is not None:
+                rows.append(table_row(path.stem, replayed, measured))
+    if rows:
+        print(f"\n| record | asymptotic | predicted | measured {args.table[0]}-{args.table[1]} "
+              "| worst - worst | largest \\|predicted - measured\\| per joint |")  # fmt: skip
+        print("|---|---|---|---|---|---|")
+        print("\n".join(rows))
     return 0
+
+
+def table_row(name: str, replayed: dict[str, np.ndarray], measured: np.ndarray) -> str:
+    """One markdown row: the worst joint of each figure, and the differences."""
+
+    def worst(values: np.ndarray) -> str:
+        return f"{values.max():.3f} (A{int(np.argmax(values)) + 1})"
+
+    asymptotic = replayed["asymptotic again"]
+    predicted = replayed["predicted (the daemon's now)"]
+    difference = predicted - measured
+    joint = int(np.argmax(np.abs(difference)))
+    return (
+        f"| {name} | {worst(asymptotic)} | {worst(predicted)} | {worst(measured)} "
+        f"| {predicted.max() - measured.max():+.3f} | {difference[joint]:+.3f} (A{joint + 1}) |"
+    )
 
 
 if __name__ == "__main__":
