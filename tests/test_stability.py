@@ -4,11 +4,16 @@ the unit warnings of UCHAILC's weights (the end-to-end check is tests/test_daemo
 from __future__ import annotations
 
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from controller.laws import LawState, Uchailc, law_from_config
-from controller.stability import Stability, unit_warnings
+from controller.laws.predictor import projected_growth
+from controller.safety import GuardPolicy, SafetyLimits, guard_input
+from controller.stability import Stability, StabilityMonitor, unit_warnings
+from tests.test_laws_predictor import reference, servo
 
 
 def test_divergence_names_the_growth_and_the_joint_only_above_the_margin() -> None:
@@ -67,3 +72,49 @@ def test_no_reset_warning_while_the_kalman_weight_holds_the_compensation_off() -
     averaging = replace(state, average_weight=np.full(7, 0.5))
     assert not any("reset (19)" in m for m in unit_warnings(law, held))
     assert any("reset (19)" in m for m in unit_warnings(law, averaging))
+
+
+def test_the_asymptotic_figures_come_back_from_the_dict_too() -> None:
+    stability = Stability(1.12, 7, 1, (1.1,) * 6 + (1.12,), 1.35, (1.3,) * 6 + (1.35,))
+    data = stability.to_dict()
+    assert data["asymptotic_growth"] == 1.35
+    assert Stability.from_dict(data) == stability
+    older = {"predicted_growth": 1.2, "worst_joint": 2}  # a record from before the field
+    assert Stability.from_dict(older).asymptotic_growth is None
+
+
+def test_the_monitor_predicts_through_the_engines_guard() -> None:
+    """The paper's UCHAILC identified from a dithered iteration of the lagging servo: with the
+    guard's limits the monitor's predicted growth is the projection through that guard, below the
+    one without a guard; the asymptotic growth is the same for both and above either."""
+    y_d = reference()
+    step = np.abs(np.diff(y_d, axis=0)).max(axis=0)
+    limits = SafetyLimits(
+        position_min=np.full(7, -3.0), position_max=np.full(7, 3.0), max_step=step / 0.6,
+        tracking_error_max=np.full(7, 1.0), joint_names=tuple(f"A{j + 1}" for j in range(7)),
+    )  # fmt: skip
+    results = []
+    for guarded in (limits, None):
+        law = law_from_config("uchailc-paper", {}, 7)
+        assert isinstance(law, Uchailc)
+        monitor = StabilityMonitor(5e-4, seed=0, limits=guarded)
+        state = law.initial_state(y_d, y_d)
+        dither = monitor.dither(law, state)
+        assert dither is not None
+        sent = guard_input(np.asarray(state.u) + dither, y_d[0], limits, GuardPolicy.SATURATE)[0]
+        data = SimpleNamespace(u_sent=sent, y=servo(sent, np.random.default_rng(0)))
+        told, y = monitor.learning_data(law, state, data, dither)  # type: ignore[arg-type]
+        results.append((monitor.evaluate(law, law.update(told, y)), monitor, law, told, y))
+    (with_guard, monitor, law, told, y), (without, *_) = results
+    response = monitor.response
+    assert response is not None
+    expected = projected_growth(
+        law, told, y, response, guard=monitor.guard_for(y), noise=response.noise_std
+    )
+    assert with_guard.per_joint == pytest.approx(tuple(expected), abs=1e-12)
+    assert with_guard.predicted_growth is not None
+    assert without.predicted_growth is not None
+    assert with_guard.predicted_growth < without.predicted_growth - 0.05
+    assert with_guard.asymptotic_growth == without.asymptotic_growth
+    assert without.asymptotic_growth is not None
+    assert without.asymptotic_growth > without.predicted_growth

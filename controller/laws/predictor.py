@@ -38,9 +38,13 @@ Two predictions come from that map, both per joint:
   every iteration. Gains that vary along t are evaluated at their 5 %, 50 % and 95 % quantiles
   per joint (frozen coefficients), and the largest radius is kept.
 * :func:`project_errors`: the error norms the map predicts for the next iterations from the
-  current error and memory, in the time domain with the lifted G and the gains per sample
-  (no frequency approximation). This is what a measurement of the next iterations should see
-  while the error is above the noise floor.
+  current error and memory, in the time domain with the lifted G and the gains per sample (no
+  frequency approximation), optionally through the engine's guard (a saturated input is what the
+  law learns from) and with a fresh white error in every iteration. :func:`projected_growth`
+  measures that projection over k + 11 .. k + 24 (:data:`PROJECTION_WINDOW`) as the runs are
+  measured: the **predicted growth** the daemon reports and stops on
+  (:mod:`controller.stability`). Where the guard saturates (the drinking task from k = 8) the
+  asymptotic growth is an upper bound well above it.
 
 The lifted map itself (lower-triangular Toeplitz in t) has all its eigenvalues at the one-step
 response g[0], so its spectral radius says nothing about the transient over any practical
