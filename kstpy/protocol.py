@@ -308,6 +308,27 @@ def command(wire: str) -> Command:
     return BY_WIRE[wire]
 
 
+def _first_match(line: str) -> Command | None:
+    """The first command of :data:`COMMANDS` that ``line`` selects (a scan of the table)."""
+    for cmd in COMMANDS:
+        if cmd.matches(line):
+            return cmd
+    return None
+
+
+_BY_LINE: dict[str, Command | None] = {c.wire: _first_match(c.wire) for c in COMMANDS}
+"""The command a line that is exactly a wire name selects (getters, starts, stops, motions)."""
+_BY_HEAD: dict[str, Command] = {
+    c.wire: c
+    for c in COMMANDS
+    if c.wire.find("_") == len(c.wire) - 1
+    and [o for o in COMMANDS if o.wire.startswith(c.wire) or c.wire.startswith(o.wire)] == [c]
+}
+"""The command of a line that starts with a name ending in its only ``_`` (``jpJP_``, the
+samples), when no other name is a prefix of it or extends it: then that command is the line's
+only match, whatever follows."""
+
+
 def dispatch(line: str) -> Command | None:
     """Find the command a request line selects, first match in the server's order.
 
@@ -315,13 +336,17 @@ def dispatch(line: str) -> Command | None:
     silently (docs/kst-protocol.md, "Framing"). The real server's misdispatch of
     ``doPTP!inCSRelBase_`` and ``doPTP!CSCircle1_`` is not applied here; see
     :data:`REAL_SERVER_MISDISPATCH`.
+
+    The table's order decides; two dictionaries derived from it answer the usual lines (a bare
+    name; a name up to its first ``_`` that nothing else in the table can match) with one
+    lookup, and any other line is matched by a scan of :data:`COMMANDS`.
     """
     if not line:
         return None
-    for cmd in COMMANDS:
-        if cmd.matches(line):
-            return cmd
-    return None
+    if line in _BY_LINE:
+        return _BY_LINE[line]
+    cmd = _BY_HEAD.get(line[: line.find("_") + 1])
+    return _first_match(line) if cmd is None else cmd
 
 
 # --- numbers -------------------------------------------------------------------
@@ -519,8 +544,23 @@ def parse_arguments(cmd: Command, line: str) -> tuple[float, ...]:
     """
     if cmd.n_args == 0:
         return ()
-    tokens = [t for t in line[len(cmd.wire) :].split("_") if t != ""]
-    return tuple(parse_number(t) for t in tokens)
+    rest = line[len(cmd.wire) :]
+    tokens = rest.split("_")
+    if tokens[-1] == "":
+        del tokens[-1]
+    if rest.isascii() and "" not in tokens:
+        # The servo hot path, as in parse_values: on ASCII text without "_", a float() result
+        # that is finite is the value Double.parseDouble gives, and everything else (NaN,
+        # Infinity, suffixes, errors, overflow) takes the strict path below.
+        try:
+            values = tuple(map(float, tokens))
+        except ValueError:
+            pass
+        else:
+            total = sum(values)
+            if total - total == 0.0:  # NaN for a non-finite value (or an overflowing sum)
+                return values
+    return tuple(parse_number(t) for t in rest.split("_") if t != "")
 
 
 # --- replies -------------------------------------------------------------------
@@ -532,7 +572,14 @@ INTERRUPTED = "interrupted"
 
 def format_values(values: Sequence[float]) -> bytes:
     """Format a numeric reply line: each value as Java prints it, followed by ``_``, then LF."""
-    return ("".join(f"{format_number(float(v))}_" for v in values) + "\n").encode("ascii")
+    numbers = tuple(map(float, values))
+    if numbers:
+        sizes = tuple(map(abs, numbers))
+        total = sum(numbers)
+        if total - total == 0.0 and min(sizes) >= 1e-3 and max(sizes) < 1e7:
+            # The servo hot path: every value finite and where format_number is repr().
+            return ("%r_" * len(numbers) % numbers + "\n").encode("ascii")
+    return ("".join(f"{format_number(v)}_" for v in numbers) + "\n").encode("ascii")
 
 
 def format_word(word: str) -> bytes:

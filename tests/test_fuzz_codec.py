@@ -253,6 +253,86 @@ def check_parse_request(line: str) -> None:
         assert same(value, expected)
 
 
+def scanned_dispatch(line: str) -> protocol.Command | None:
+    """Oracle dispatch: the first command in the table's order whose name starts the line
+    (or, for an exact-match name, is the line), as the Java server's if-chains test them."""
+    for command in protocol.COMMANDS:
+        exact = command.match is protocol.Match.EXACT
+        if (line == command.wire) if exact else line.startswith(command.wire):
+            return command
+    return None
+
+
+def strict_arguments(command: protocol.Command, line: str) -> tuple[float, ...] | str:
+    """Oracle argument reading: every ``_``-separated token through ``parse_number`` (the
+    refusal's message where one is refused)."""
+    if command.n_args == 0:
+        return ()
+    try:
+        tokens = line[len(command.wire) :].split("_")
+        return tuple(protocol.parse_number(t) for t in tokens if t != "")
+    except KstProtocolError as exc:
+        return str(exc)
+
+
+def same_values(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    return len(a) == len(b) and all(map(same, a, b))
+
+
+@pytest.mark.parametrize("examples", EXAMPLES)
+def test_dispatch_selects_the_first_command_of_the_table_that_the_line_starts_with(
+    examples: int,
+) -> None:
+    def check(line: str) -> None:
+        assert protocol.dispatch(line) is scanned_dispatch(line), line
+
+    run_property(examples, check, st.one_of(request_lines(), wires, ascii_text, st.text()))
+
+
+def test_every_name_and_its_near_misses_dispatch_as_the_table_scan_does() -> None:
+    names = [c.wire for c in protocol.COMMANDS]
+    lines = {
+        line
+        for name in names
+        for line in (name, name[:-1], name + "1_", name + "_", name + "x", "x" + name, name + " ")
+    }
+    for line in sorted(lines):
+        assert protocol.dispatch(line) is scanned_dispatch(line), line
+
+
+@pytest.mark.parametrize("examples", EXAMPLES)
+def test_arguments_read_exactly_as_the_strict_path_or_fail_with_its_message(
+    examples: int,
+) -> None:
+    def check(line: str) -> None:
+        command = protocol.dispatch(line)
+        if command is None:
+            return
+        expected = strict_arguments(command, line)
+        if isinstance(expected, str):
+            with pytest.raises(KstProtocolError) as refused:
+                protocol.parse_arguments(command, line)
+            assert str(refused.value) == expected, line
+            return
+        values = protocol.parse_arguments(command, line)
+        assert same_values(values, expected), (line, values, expected)
+
+    floats = st.lists(st.floats(), max_size=9).map(lambda v: "_".join(map(repr, v)) + "_")
+    servo = st.tuples(wires, st.one_of(floats, st.lists(hostile_ascii, max_size=9).map("_".join)))
+    run_property(examples, check, st.one_of(request_lines(), servo.map("".join)))
+
+
+@pytest.mark.parametrize("examples", EXAMPLES)
+def test_a_reply_line_is_each_value_as_format_number_writes_it(examples: int) -> None:
+    def check(values: list[float]) -> None:
+        expected = "".join(f"{protocol.format_number(v)}_" for v in values) + "\n"
+        assert protocol.format_values(values) == expected.encode("ascii")
+
+    sizes = st.sampled_from([0.0, 1e-4, 9.99e-4, 1e-3, 1.0, 9999999.0, 1e7, 1e300])
+    around = st.tuples(sizes, st.sampled_from([1.0, -1.0])).map(lambda p: p[0] * p[1])
+    run_property(examples, check, st.lists(st.one_of(st.floats(), around), max_size=8))
+
+
 @pytest.mark.parametrize("examples", EXAMPLES)
 def test_parse_request_dispatches_and_reads_as_java_or_refuses(examples: int) -> None:
     run_property(examples, check_parse_request, st.one_of(request_lines(), ascii_text, st.text()))
