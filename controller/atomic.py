@@ -61,24 +61,8 @@ def fsync_directory(directory: Path) -> None:
 
 
 def write_bytes(path: Path, data: bytes, *, overwrite: bool = True) -> None:
-    """Write ``data`` to ``path`` atomically (see the module docstring).
-
-    Parameters
-    ----------
-    path : Path
-        The target; its directory must exist.
-    data : bytes
-        The whole new content.
-    overwrite : bool
-        Replace an existing target (True), or refuse to (False).
-
-    Raises
-    ------
-    TargetExistsError
-        With ``overwrite=False``, when ``path`` exists.
-    OSError
-        Any failure of the file system; the target is as it was and no temporary file is left.
-    """
+    """Write ``data``, the whole new content, to ``path`` atomically: :func:`write_with` with a
+    writer that writes the bytes (same ``overwrite``, same errors)."""
 
     def write(temporary: Path) -> None:
         fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_CLOEXEC, 0o644)

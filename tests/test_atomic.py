@@ -5,13 +5,10 @@ by the writer midway, or a real file-size limit (RLIMIT_FSIZE) that fails ``os.w
 from __future__ import annotations
 
 import errno
-import resource
-import signal
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from test_store_faults import file_size_limit
 
 from controller import atomic
 
@@ -28,19 +25,6 @@ def half_then_fail(temporary: Path) -> None:
     with temporary.open("wb") as stream:
         stream.write(b"new conte")
     raise WriterFailed("midway")
-
-
-@contextmanager
-def file_size_limit(size: int) -> Iterator[None]:
-    """Make writes beyond ``size`` bytes fail with EFBIG, as a full disk fails them midway."""
-    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
-    previous = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-    resource.setrlimit(resource.RLIMIT_FSIZE, (size, hard))
-    try:
-        yield
-    finally:
-        resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
-        signal.signal(signal.SIGXFSZ, previous)
 
 
 def test_write_bytes_creates_the_target_with_exactly_the_data(tmp_path: Path) -> None:

@@ -291,42 +291,6 @@ def test_the_paper_input_starts_at_the_task_posture(experiment: dict[str, Any]) 
         np.testing.assert_allclose(desired.u[0] - dither, desired.y_d, rtol=0, atol=1e-12)
 
 
-def test_figures_render_from_the_records(experiment: dict[str, Any], tmp_path: Path) -> None:
-    status = robot_tables.main(
-        [
-            "--seeds",
-            "1",
-            "--iterations",
-            str(ITERATIONS),
-            "--samples",
-            str(SAMPLES),
-            "--variants",
-            *VARIANTS,
-            "--out",
-            str(tmp_path),
-            "--work-dir",
-            str(experiment["work"]),
-            "--render-only",
-        ]
-    )
-    assert status == 0
-    names = sorted(path.name for path in tmp_path.glob("*.png"))
-    assert names == [
-        "fig10_drinking_joints.png",
-        "fig3_gmr_drinking.png",
-        "fig6_max_error.png",
-        "fig7_circle_joints.png",
-        "fig8_circle_input_a4.png",
-        "fig9_circle_cartesian.png",
-    ]
-    assert all((tmp_path / name).stat().st_size < 300_000 for name in names)
-    rendered = json.loads((tmp_path / "tables.json").read_text())
-    assert rendered["runs"] == experiment["json"]["runs"]
-
-
-# --- the law parameters a record ran with -----------------------------------------------------
-
-
 def _render(work: Path, out: Path, *extra: str) -> dict[str, Any]:
     """``--render-only`` of the fixture's variants from ``work`` into ``out``; the JSON."""
     status = robot_tables.main(
@@ -344,13 +308,30 @@ def _render(work: Path, out: Path, *extra: str) -> dict[str, Any]:
             "--work-dir",
             str(work),
             "--render-only",
-            "--no-figures",
             *extra,
         ]
     )
     assert status == 0
     document: dict[str, Any] = json.loads((out / "tables.json").read_text())
     return document
+
+
+def test_figures_render_from_the_records(experiment: dict[str, Any], tmp_path: Path) -> None:
+    rendered = _render(experiment["work"], tmp_path)
+    names = sorted(path.name for path in tmp_path.glob("*.png"))
+    assert names == [
+        "fig10_drinking_joints.png",
+        "fig3_gmr_drinking.png",
+        "fig6_max_error.png",
+        "fig7_circle_joints.png",
+        "fig8_circle_input_a4.png",
+        "fig9_circle_cartesian.png",
+    ]
+    assert all((tmp_path / name).stat().st_size < 300_000 for name in names)
+    assert rendered["runs"] == experiment["json"]["runs"]
+
+
+# --- the law parameters a record ran with -----------------------------------------------------
 
 
 def _copy_records(experiment: dict[str, Any], work: Path) -> None:
@@ -409,7 +390,7 @@ def test_render_only_takes_the_parameters_from_the_records_not_the_config(
     text["laws"]["mfailc"]["phi1"] = ran_with * 3.0
     config = tmp_path / "later.yaml"
     config.write_text(yaml.safe_dump(text))
-    doc = _render(experiment["work"], tmp_path / "out", "--config", str(config))
+    doc = _render(experiment["work"], tmp_path / "out", "--no-figures", "--config", str(config))
     assert doc["variants"]["mfailc"]["params"]["phi1"] == ran_with
     assert doc["variants"]["mfailc"]["params"] == experiment["json"]["variants"]["mfailc"]["params"]
     markdown = (tmp_path / "out" / "tables.md").read_text()
@@ -426,7 +407,7 @@ def test_records_without_parameters_render_as_not_recorded(
         _as_robot_run_2(path)
     old = RunRecord.load(work / "circle-mfailc-seed0.npz")
     assert (old.law, old.params) == (None, None)
-    doc = _render(work, tmp_path / "out")
+    doc = _render(work, tmp_path / "out", "--no-figures")
     for name in VARIANTS:
         assert doc["variants"][name]["params"] is None
         assert doc["variants"][name]["params_unrecorded"] == 2
@@ -446,7 +427,7 @@ def test_a_variant_whose_records_ran_with_other_parameters_is_refused(
     assert record.params is not None
     replace(record, params={**record.params, "phi1": 2.0}).save(path)
     with pytest.raises(MixedParametersError, match=r"variant mfailc: .* \(phi1 1\.0 vs 2\.0\)"):
-        _render(work, out)
+        _render(work, out, "--no-figures")
     assert not (out / "tables.json").exists()
 
 
