@@ -4,7 +4,7 @@ Usage::
 
     .venv/bin/python bench/bench_noilc_sim.py [--tasks circle drinking] [--seeds 7]
         [--first-seed 0] [--iterations 10] [--replay R] [--set KEY=VALUE ...]
-        [--work-dir DIR] [--config FILE] [--reuse]
+        [--work-dir DIR] [--config FILE] [--realism LEVEL] [--reuse]
 
 Each run is :func:`experiments.robot_runs.run` of the law ``noilc`` with its default parameters
 and u_1 = y_d (a lockstep simulator subprocess with the dynamic arm and the ``stroke-mild``
@@ -24,6 +24,8 @@ without learning. What of the replays' error is fresh in every iteration, their 
 own mean (scaled by sqrt(R / (R - 1))), is what no fixed input and so no learning can remove;
 printed per joint as its eq. (46) rate r, the median over the replays, and over seeds.
 ``--set KEY=VALUE`` runs the law with a parameter changed (values as in YAML: ``--set r=0.02``).
+``--realism LEVEL`` starts the simulator at that realism (``kst-fake-robot --realism``: ``ideal``
+or ``lab``, the simulator's default); the records of each level belong in their own work dir.
 """
 
 from __future__ import annotations
@@ -103,6 +105,7 @@ def main() -> None:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--work-dir", type=Path, default=Path("runs/bench-noilc"))
     parser.add_argument("--config", type=Path, default=SIM_CONFIG)
+    parser.add_argument("--realism", default=None, help="kst-fake-robot --realism (default: its own)")
     parser.add_argument("--reuse", action="store_true", help="read records already written")
     args = parser.parse_args()
     chosen = variant(args.set)
@@ -122,6 +125,7 @@ def main() -> None:
                 args.work_dir,
                 replay_iterations=args.replay,
                 config_path=args.config,
+                simulator_args=() if args.realism is None else ("--realism", args.realism),
             )
             record = RunRecord.load(spec.path) if args.reuse and spec.path.exists() else run(spec)
             rates = worst_rates(record)

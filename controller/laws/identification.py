@@ -263,15 +263,22 @@ def _drift_basis(n_samples: int, n_terms: int) -> FloatArray:
     return np.cos(np.pi * np.outer(t, np.arange(n_terms)))
 
 
-def _tc_fit(x: FloatArray, y: FloatArray) -> tuple[FloatArray, float]:
-    """Posterior mean of g under the TC prior with ML hyperparameters, and the chosen λ."""
-    n_fit, n_taps = x.shape
+def _tc_fit(x: FloatArray, y: FloatArray, blocks: int = 1) -> tuple[FloatArray, float]:
+    """Posterior mean of g under the TC prior with ML hyperparameters, and the chosen λ.
+
+    With ``blocks`` > 1 the columns of ``x`` are that many FIRs of equal length side by side,
+    each with its own TC prior of the same λ and scale (a block-diagonal kernel).
+    """
+    n_fit, n_columns = x.shape
+    n_taps = n_columns // blocks
     index = np.arange(n_taps)
     normal, moment, energy = x.T @ x, x.T @ y, float(y @ y)
     best: tuple[float, FloatArray, float] | None = None
     for decay in TC_DECAYS:
         kernel = decay ** np.maximum.outer(index, index)
-        factor = linalg.cholesky(kernel + 1e-12 * np.eye(n_taps), lower=True)
+        if blocks > 1:
+            kernel = linalg.block_diag(*([kernel] * blocks))
+        factor = linalg.cholesky(kernel + 1e-12 * np.eye(n_columns), lower=True)
         eigenvalues, vectors = linalg.eigh(factor.T @ normal @ factor)
         eigenvalues = np.maximum(eigenvalues, 0.0)
         projected = vectors.T @ (factor.T @ moment)
@@ -427,3 +434,122 @@ def identify_response(
         decay=decay,
         samples=n_samples,
     )
+
+
+SCHEDULE_SPEED = 0.04 / 30.0
+"""Default speed scale v_s of :func:`friction_schedule`, rad per sample (0.04 rad/s at 30 Hz)."""
+SCHEDULE_SMOOTHING = 0.2
+"""Cut-off (fraction of Nyquist) of the zero-phase low-pass on the measured speed of
+:func:`friction_schedule` (3 Hz at 30 Hz: the encoder's step and the transport jitter out)."""
+
+
+def friction_schedule(y: ArrayLike, speed: float = SCHEDULE_SPEED) -> FloatArray:
+    """Where each joint moves slowly: s(t) = 1 / (1 + (v(t) / speed)²), in (0, 1], shape (T, n).
+
+    v(t) is the measured joint speed (rad/sample), the central difference of ``y`` low-passed
+    at :data:`SCHEDULE_SMOOTHING` (zero phase). s is 1 where a joint stands or reverses and
+    falls towards 0 above ``speed``: there a smooth Coulomb friction fc tanh(v / v_c) with a small
+    v_c is steep (its slope fc / v_c acts as a large damping on a small input change) and flat
+    above it, so the response of the output to a small input change is not the same along the
+    trajectory (docs/laws.md, "noilc", "The scheduled model").
+
+    Parameters
+    ----------
+    y : array_like, shape (T, n), rad, the outputs of one iteration (T >= 2).
+    speed : float, > 0, rad/sample.
+    """
+    outputs = np.asarray(y, dtype=np.float64)
+    if outputs.ndim != 2 or outputs.shape[0] < 2 or not np.isfinite(outputs).all():
+        raise IdentificationError(f"y: expected finite values of shape (T >= 2, n), got {outputs.shape}")
+    if not speed > 0.0:
+        raise IdentificationError(f"speed: expected a value > 0, got {speed!r}")
+    velocity = np.gradient(outputs, axis=0)
+    sos = signal.butter(2, SCHEDULE_SMOOTHING, output="sos")
+    if outputs.shape[0] > 3 * (2 * sos.shape[0] + 1):
+        velocity = signal.sosfiltfilt(sos, velocity, axis=0)
+    schedule: FloatArray = 1.0 / (1.0 + (velocity / speed) ** 2)
+    return schedule
+
+
+@dataclass(frozen=True)
+class ScheduledResponse:
+    """Per-joint response whose Markov parameters depend on a known schedule s(t).
+
+    Δy(t+1) = Σ_i (g[i] + s(t+1) f[i]) Δu(t-i): a linear time-varying FIR,
+    :func:`identify_scheduled`.
+
+    Attributes
+    ----------
+    markov : ndarray, shape (n_taps, n), rad/rad, g: the response where s = 0.
+    scheduled : ndarray, shape (n_taps, n), rad/rad, f: what s = 1 adds to it.
+    residual : ndarray, shape (n,), the fit's normalised residual (0 perfect, 1 nothing).
+    excitation : ndarray, shape (n,), as :attr:`ImpulseResponse.excitation`.
+    """
+
+    markov: FloatArray
+    scheduled: FloatArray
+    residual: FloatArray
+    excitation: FloatArray
+
+
+def scheduled_output_change(
+    markov: FloatArray, scheduled: FloatArray, schedule: FloatArray, du: FloatArray
+) -> FloatArray:
+    """Output change of a :class:`ScheduledResponse`, as measured: out[0] = 0,
+    out[t] = Σ_i (markov[i] + schedule[t] scheduled[i]) du[t - 1 - i], shape (T, n)."""
+    out: FloatArray = output_change(markov, du) + schedule * output_change(scheduled, du)
+    return out
+
+
+def identify_scheduled(
+    du: ArrayLike,
+    dy: ArrayLike,
+    schedule: ArrayLike,
+    n_taps: int = DEFAULT_TAPS,
+    drift_terms: int = DEFAULT_DRIFT_TERMS,
+) -> ScheduledResponse:
+    """Identify each joint's scheduled response (:class:`ScheduledResponse`) from Δu, Δy.
+
+    The two FIRs g and f of a joint are fitted together by the TC-regularised least squares of
+    :func:`identify_response` (one TC prior per FIR, the same λ and scale, chosen by marginal
+    likelihood), after the drift cosines are projected out; one band.
+
+    Parameters
+    ----------
+    du, dy : array_like, shape (T, n), rad, input and output changes, as in
+        :func:`identify_response`.
+    schedule : array_like, shape (T, n), the schedule s(t) at each output sample (e.g.
+        :func:`friction_schedule` of the iterations the changes lie between).
+    n_taps, drift_terms : as in :func:`identify_response`.
+
+    Raises
+    ------
+    IdentificationError
+        As :func:`identify_response`, and if ``schedule`` has another shape or is not finite.
+    """
+    plain = identify_response(du, dy, n_taps, drift_terms)  # checks the arguments
+    inputs = np.asarray(du, dtype=np.float64)
+    outputs = np.asarray(dy, dtype=np.float64)
+    weights = np.asarray(schedule, dtype=np.float64)
+    if weights.shape != inputs.shape or not np.isfinite(weights).all():
+        raise IdentificationError(
+            f"schedule: expected finite values of shape {inputs.shape}, got {weights.shape}"
+        )
+    n_fit = inputs.shape[0] - 1
+    drift = _drift_basis(n_fit, drift_terms)
+    drift_q = linalg.qr(drift, mode="economic")[0] if drift_terms else np.zeros((n_fit, 0))
+
+    def without_drift(values: FloatArray) -> FloatArray:
+        out: FloatArray = values - drift_q @ (drift_q.T @ values)
+        return out
+
+    markov, scheduled = (np.zeros((n_taps, inputs.shape[1])) for _ in range(2))
+    residual = np.zeros(inputs.shape[1])
+    for j in range(inputs.shape[1]):
+        lagged = _lagged(inputs[:-1, j], n_taps)  # row t: Δy(t+1)
+        x = without_drift(np.hstack((lagged, weights[1:, j, None] * lagged)))
+        y = without_drift(outputs[1:, j])
+        g, _ = _tc_fit(x, y, blocks=2)
+        markov[:, j], scheduled[:, j] = g[:n_taps], g[n_taps:]
+        residual[j] = np.linalg.norm(y - x @ g) / max(float(np.linalg.norm(y)), 1e-300)
+    return ScheduledResponse(markov, scheduled, residual, plain.excitation)

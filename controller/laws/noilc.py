@@ -74,9 +74,12 @@ from controller.laws.identification import (
     ITERATION_HIGHPASS,
     MAX_RESIDUAL,
     MIN_EXCITATION,
+    SCHEDULE_SPEED,
     ImpulseResponse,
     binary_dither,
+    friction_schedule,
     identify_response,
+    identify_scheduled,
 )
 from controller.laws.parameters import (
     JointValue,
@@ -123,7 +126,7 @@ def identify_markov(
 
 
 FirstUpdate = Literal["identify", "p-type"]
-SecondModel = Literal["highpass", "keep", "refit"]
+SecondModel = Literal["highpass", "keep", "refit", "scheduled"]
 
 CACHE_PER_JOINT = 4
 """Factorisations, and lifted growths, kept per joint (the current model and a few earlier
@@ -220,6 +223,7 @@ class NoilcParams:
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
+    schedule_speed: float = SCHEDULE_SPEED
     filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
@@ -237,7 +241,10 @@ class NoilcParams:
         _check_nonnegative("dither", self.dither)
         _check_count("dither_seed", self.dither_seed, 0)
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
-        _check_choice("second_model", self.second_model, ("highpass", "keep", "refit"))
+        _check_choice(
+            "second_model", self.second_model, ("highpass", "keep", "refit", "scheduled")
+        )
+        _check_positive("schedule_speed", self.schedule_speed)
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
@@ -339,6 +346,19 @@ class Noilc:
         """
         return np.array(state.phi[0][: self.params.n_taps + 1])
 
+    def scheduled_model(self, state: LawState) -> tuple[FloatArray, FloatArray]:
+        """The scheduled part of the model ``state`` holds: (f, s).
+
+        With ``second_model: scheduled`` the lifted model of joint j is
+        G[t, c] = h[t - c] + s(t) f[t - c] (0 <= t - c <= n_taps), h = :meth:`model`,
+        f shape (n_taps + 1, n) with f[0] = 0, s shape (T, n) the friction schedule of the latest
+        iteration (:func:`controller.laws.identification.friction_schedule`). Zeros where the
+        model is the plain FIR (every joint of the other ``second_model`` choices).
+        """
+        if len(state.phi) < 3:
+            return np.zeros((self.params.n_taps + 1, self.n_joints)), np.zeros(state.u.shape)
+        return np.array(state.phi[1][: self.params.n_taps + 1]), np.array(state.phi[2])
+
     def update(self, state: LawState, y: ArrayLike) -> LawState:
         """The state holding u_{k+1}, from the outputs y_k of the iteration run with ``state.u``.
 
@@ -353,7 +373,7 @@ class Noilc:
         if y_k.shape != state.u.shape:
             raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
         y_d = state.y_d
-        h = self._identified(state, y_k)
+        h, f, schedule = self._identified(state, y_k)
         # The dither leaves with u_1: the step starts from u_1 without it, and the error the
         # model must remove is e_1 plus the dither's response.
         dither = self.dither(y_k.shape[0]) if state.k == 1 else np.zeros(y_k.shape)
@@ -362,10 +382,15 @@ class Noilc:
 
         identified = np.any(h != 0.0, axis=0)
         step = self._weights["first_step_gain"] * advance(e, 1)
-        rhs = self._weights["q"] * lifted_transpose_apply(h, e) - self._weights["s"] * (u - y_d)
+        gt_e = lifted_transpose_apply(h, e)
+        for j in np.flatnonzero(np.any(f != 0.0, axis=0)):
+            gt_e[:, j] = _band_transpose_apply(_lifted_band(h[:, j], f[:, j], schedule[:, j]), e[:, j])
+        rhs = self._weights["q"] * gt_e - self._weights["s"] * (u - y_d)
         with single_blas_thread():
             for j in np.flatnonzero(identified):
-                factor = self._factor(h[:, j], int(j), u.shape[0], state.k)
+                factor = self._factor(
+                    h[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j]
+                )
                 if self.limits is None:
                     step[:, j] = factor.solve(rhs[:, j])
                 else:
@@ -380,6 +405,11 @@ class Noilc:
 
         padded = np.zeros(u.shape)
         padded[: h.shape[0]] = h
+        phi: tuple[FloatArray, ...] = (readonly(padded),)
+        if self.params.second_model == "scheduled":
+            padded_f = np.zeros(u.shape)
+            padded_f[: f.shape[0]] = f
+            phi = (readonly(padded), readonly(padded_f), readonly(schedule))
         return LawState(
             law=self.name,
             k=state.k + 1,
@@ -387,13 +417,69 @@ class Noilc:
             y_d=y_d,
             past_inputs=(state.u,),
             y_prev=frozen_array(y_k),
-            phi=(readonly(padded),),
+            phi=phi,
             psi=state.psi,
             dd=state.dd,
         )
 
-    def _identified(self, state: LawState, y_k: FloatArray) -> FloatArray:
-        """The model for this update (see the module docstring for when it is identified)."""
+    def _identified(
+        self, state: LawState, y_k: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The model (h, f, s) for this update (the module docstring says when it is identified).
+
+        f and s are zero except with ``second_model: scheduled`` (:meth:`scheduled_model`).
+        """
+        p = self.params
+        f, _ = self.scheduled_model(state)
+        no_schedule = np.zeros(y_k.shape)
+        if state.y_prev is not None and p.second_model == "scheduled":
+            return self._scheduled(state, y_k)
+        return self._plain(state, y_k), f, no_schedule
+
+    def _scheduled(
+        self, state: LawState, y_k: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The scheduled model (h, f, s) after iteration k >= 2 (``second_model: scheduled``).
+
+        Each joint whose input changed is identified from the latest differences Δu_k, Δy_k
+        with the schedule of the two iterations' mean path (:func:`identify_scheduled`): after
+        iteration 2, where the dither of u_1 makes Δu_2 broadband, always; later only where the
+        identification calls the fit reliable (a smooth Δu leaves the model as it is). The
+        update then uses the schedule of iteration k itself, the path the next input change
+        acts around. A joint with no model whose input did not change is identified from
+        iteration k alone, as in iteration 1.
+        """
+        p = self.params
+        assert state.y_prev is not None
+        h = self.model(state)
+        f, _ = self.scheduled_model(state)
+        du, dy = np.asarray(state.u) - state.past_inputs[0], y_k - state.y_prev
+        moved = _rms(du) > p.min_excitation
+        if moved.any():
+            mean_path = 0.5 * (y_k + state.y_prev)
+            fit = identify_scheduled(
+                du[:, moved],
+                dy[:, moved],
+                friction_schedule(mean_path, p.schedule_speed)[:, moved],
+                p.n_taps,
+                DRIFT_TERMS,
+            )
+            take = (fit.excitation >= MIN_EXCITATION) & (fit.residual <= MAX_RESIDUAL)
+            if state.k == 2:
+                take[:] = True
+            columns = np.flatnonzero(moved)[take]
+            changed = columns[np.any(h[:, columns] != 0.0, axis=0)]
+            h[0, columns], f[0, columns] = 0.0, 0.0
+            h[1:, columns], f[1:, columns] = fit.markov[:, take], fit.scheduled[:, take]
+            if state.k > 2:
+                self.reidentified.extend((state.k, int(j)) for j in changed)
+        rest_du, rest_dy = np.asarray(state.u) - y_k[0], y_k - y_k[0]
+        missing = ~np.any(h != 0.0, axis=0) & (_rms(rest_du) > p.min_excitation)
+        h = self._refit(h, rest_du, rest_dy, missing, 0, only_reliable=False)
+        return h, f, friction_schedule(y_k, p.schedule_speed)
+
+    def _plain(self, state: LawState, y_k: FloatArray) -> FloatArray:
+        """The FIR model of the other ``second_model`` choices (the module docstring)."""
         p = self.params
         u = np.asarray(state.u)
         h = self.model(state)
@@ -553,18 +639,91 @@ class Noilc:
         weight: FloatArray = np.minimum(self._weights["r"] * growth, self._weights["r_max"])
         return weight
 
-    def _factor(self, h: FloatArray, joint: int, n_samples: int, k: int) -> BandCholesky:
-        """The factorised normal matrix of one joint's model, from the cache when it is there."""
+    def _factor(
+        self,
+        h: FloatArray,
+        joint: int,
+        n_samples: int,
+        k: int,
+        f: FloatArray | None = None,
+        schedule: FloatArray | None = None,
+    ) -> BandCholesky:
+        """The factorised normal matrix of one joint's model, from the cache when it is there.
+
+        With a nonzero scheduled part f and its schedule (:meth:`scheduled_model`) the model is
+        the time-varying G[t, c] = h[t - c] + s(t) f[t - c]."""
         r = float(self.input_weight(k)[joint])
+        varying = f is not None and schedule is not None and bool(np.any(f != 0.0))
         key = (joint, n_samples, r, h.tobytes())
+        if varying:
+            assert f is not None and schedule is not None
+            key = (joint, n_samples, r, h.tobytes() + f.tobytes() + schedule.tobytes())
         factor = self._cache.get(key)
         if factor is None:
             w = {name: float(v[joint]) for name, v in self._weights.items()}
-            band = normal_band(h, n_samples, w["q"], r + w["s"], w["smoothing"])
+            if varying:
+                assert f is not None and schedule is not None
+                band = _band_normal(
+                    _lifted_band(h, f, schedule), w["q"], r + w["s"], w["smoothing"]
+                )
+            else:
+                band = normal_band(h, n_samples, w["q"], r + w["s"], w["smoothing"])
             factor = BandCholesky(band)
             self.factorisations += 1
             _remember(self._cache, key, factor)
         return factor
+
+
+def _lifted_band(h: FloatArray, f: FloatArray, schedule: FloatArray) -> FloatArray:
+    """The band of one joint's time-varying lifted model, gb[l, c] = G[c + l, c].
+
+    G[t, c] = h[t - c] + schedule[t] f[t - c] for 0 <= t - c < len(h), 0 elsewhere; h, f shape
+    (b + 1,), schedule shape (T,); gb shape (b + 1, T), zero past the end (c + l > T - 1).
+    """
+    n_taps, n_samples = h.size, schedule.size
+    band = np.zeros((n_taps, n_samples))
+    for lag in range(min(n_taps, n_samples)):
+        band[lag, : n_samples - lag] = h[lag] + schedule[lag:] * f[lag]
+    return band
+
+
+def _band_apply(band: FloatArray, x: FloatArray) -> FloatArray:
+    """G x for the band ``band`` of :func:`_lifted_band`, x shape (T,)."""
+    n_samples = x.size
+    out = np.zeros(n_samples)
+    for lag in range(min(band.shape[0], n_samples)):
+        out[lag:] += band[lag, : n_samples - lag] * x[: n_samples - lag]
+    return out
+
+
+def _band_transpose_apply(band: FloatArray, e: FloatArray) -> FloatArray:
+    """Gᵀ e for the band ``band`` of :func:`_lifted_band`, e shape (T,)."""
+    n_samples = e.size
+    out = np.zeros(n_samples)
+    for lag in range(min(band.shape[0], n_samples)):
+        out[: n_samples - lag] += band[lag, : n_samples - lag] * e[lag:]
+    return out
+
+
+def _band_normal(band: FloatArray, q: float, r: float, smoothing: float) -> FloatArray:
+    """The band of q GᵀG + r I + smoothing DᵀD for the band of :func:`_lifted_band`, in the
+    upper form of :func:`controller.laws.banded.normal_band` (the same matrix where G is
+    time-invariant)."""
+    n_taps, n_samples = max(band.shape[0], 2), band.shape[1]
+    b = n_taps - 1
+    ab = np.zeros((n_taps, n_samples))
+    # (GᵀG)[c - m, c] = sum_l G[c + l, c - m] G[c + l, c] = sum_l band[l + m, c - m] band[l, c].
+    for m in range(min(band.shape[0], n_samples)):
+        total = np.zeros(n_samples - m)
+        for lag in range(band.shape[0] - m):
+            total += band[lag + m, : n_samples - m] * band[lag, m:]
+        ab[b - m, m:] = q * total
+    ab[b] += r
+    if smoothing > 0.0:
+        ab[b, 1:-1] += 2.0 * smoothing
+        ab[b, [0, -1]] += smoothing
+        ab[b - 1, 1:] -= smoothing
+    return ab
 
 
 def _remember(cache: dict[CacheKey, Cached], key: CacheKey, value: Cached) -> None:
