@@ -105,7 +105,9 @@ def main() -> None:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--work-dir", type=Path, default=Path("runs/bench-noilc"))
     parser.add_argument("--config", type=Path, default=SIM_CONFIG)
-    parser.add_argument("--realism", default=None, help="kst-fake-robot --realism (default: its own)")
+    parser.add_argument(
+        "--realism", default=None, help="kst-fake-robot --realism (default: its own)"
+    )
     parser.add_argument("--reuse", action="store_true", help="read records already written")
     args = parser.parse_args()
     chosen = variant(args.set)

@@ -15,7 +15,10 @@ from scipy import signal
 from controller.laws.identification import (
     IdentificationError,
     binary_dither,
+    friction_schedule,
     identify_response,
+    identify_scheduled,
+    scheduled_output_change,
 )
 
 T, N_JOINTS = 721, 7
@@ -122,3 +125,59 @@ def test_bad_data_raise_identification_error(du: np.ndarray, dy: np.ndarray, mes
 
 def test_identification_error_is_a_value_error() -> None:
     assert issubclass(IdentificationError, ValueError)
+
+
+def scheduled_plant_difference(du: np.ndarray, schedule: np.ndarray) -> np.ndarray:
+    """Δy of a time-varying plant: Δy(t+1) = Σ (g[i] + s(t+1) f[i]) du(t-i), f = slower - g.
+
+    Where s = 1 (the joint stands or reverses) the response is a slower servo's (pole 0.9), as
+    a steep friction law makes it; where s = 0 it is :func:`true_markov`'s.
+    """
+    g = true_markov()
+    slow = signal.lfilter([0.1], [1.0, -0.9], np.r_[1.0, np.zeros(g.shape[0] - 1)])
+    f = slow[:, None] / slow.sum() - g
+    dy = np.zeros_like(du)
+    for j in range(N_JOINTS):
+        dy[1:, j] = signal.lfilter(g[:, j], [1.0], du[:-1, j]) + schedule[1:, j] * signal.lfilter(
+            f[:, j], [1.0], du[:-1, j]
+        )
+    return dy
+
+
+def test_friction_schedule_is_one_at_rest_and_a_half_at_the_speed_scale() -> None:
+    speed = 0.08 / 30.0
+    t = np.arange(T)
+    path = np.column_stack([np.zeros(T), speed * t, np.sin(2 * np.pi * t / T)])
+    schedule = friction_schedule(path, speed)
+    assert np.allclose(schedule[:, 0], 1.0)
+    assert np.allclose(schedule[10:-10, 1], 0.5, atol=1e-3)
+    # the sine turns at T / 4 and 3 T / 4 (s = 1 there) and runs fastest at T / 2 (3.3 speed)
+    assert schedule[T // 4, 2] > 0.99
+    assert schedule[T // 2, 2] < 0.09
+    with pytest.raises(IdentificationError, match="speed"):
+        friction_schedule(path, 0.0)
+
+
+def test_scheduled_fit_predicts_a_held_out_change_of_a_time_varying_plant_better() -> None:
+    t = np.arange(T)
+    path = 0.3 * np.sin(2 * np.pi * (1 + np.arange(N_JOINTS))[None, :] * t[:, None] / T)
+    schedule = friction_schedule(path)
+    smooth = 0.01 * np.sin(2 * np.pi * t / 240.0)[:, None] * np.ones(N_JOINTS)
+    du = smooth - binary_dither(T, N_JOINTS, 2e-3, seed=3)  # as u_2 - u_1 of noilc
+    dy = scheduled_plant_difference(du, schedule)
+    slow_change = 0.004 * np.cos(2 * np.pi * t / 180.0) * np.sin(np.pi * t / T)
+    du_held = slow_change[:, None] + binary_dither(T, N_JOINTS, 1e-3, seed=5)  # another step
+    dy_held = scheduled_plant_difference(du_held, schedule)
+    fit = identify_scheduled(du, dy, schedule, n_taps=40, drift_terms=0)
+    plain = identify_response(du, dy, n_taps=40, drift_terms=0)
+
+    def error(prediction: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(dy_held - prediction, axis=0) / np.linalg.norm(dy_held, axis=0)
+
+    scheduled_error = error(scheduled_output_change(fit.markov, fit.scheduled, schedule, du_held))
+    plain_error = error(plain.output_change(du_held))
+    assert plain_error.min() > 0.03  # one FIR cannot be both responses: 0.04-0.09
+    assert scheduled_error.max() < 1e-3  # the plant is in the model's class (no noise): 1e-4
+    assert (fit.residual < 1e-3).all()
+    g = true_markov()
+    assert np.abs(fit.markov.sum(axis=0) - g.sum(axis=0)).max() < 0.02  # gain at rest, s = 0

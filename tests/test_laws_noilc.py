@@ -26,8 +26,16 @@ from controller.laws.banded import (
     lifted_transpose_apply,
     normal_band,
 )
-from controller.laws.identification import ImpulseResponse
-from controller.laws.noilc import Noilc, NoilcParams, predicted_growth
+from controller.laws.identification import ImpulseResponse, friction_schedule
+from controller.laws.noilc import (
+    Noilc,
+    NoilcParams,
+    _band_apply,
+    _band_normal,
+    _band_transpose_apply,
+    _lifted_band,
+    predicted_growth,
+)
 from controller.laws.predictor import measured_growth
 from controller.laws.state import frozen_array
 from controller.safety import GuardPolicy, SafetyLimits, guard_input
@@ -195,7 +203,9 @@ def test_the_second_model_is_kept_or_identified_again(second_model: str, kept: b
 
 
 def test_factorisations_are_made_once_per_model_and_weight_and_reused() -> None:
-    law = Noilc(replace(DEFAULT, r_growth=10.0), N)  # r = 0.01, 0.1, then r_max = 1
+    law = Noilc(
+        replace(DEFAULT, r_growth=10.0, second_model="keep"), N
+    )  # r = 0.01, 0.1, then r_max = 1
     learn(law, [plant_firs()] * 3, reference())
     made = law.factorisations
     learn_more = learn(law, [plant_firs()] * 6, reference())
@@ -207,7 +217,7 @@ def test_factorisations_are_made_once_per_model_and_weight_and_reused() -> None:
 
 
 def test_changed_plant_is_reidentified_where_the_data_determine_it() -> None:
-    law = Noilc(FAST, N)
+    law = Noilc(replace(FAST, second_model="keep"), N)
     slow = np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.0)] * N)
     errors = learn(law, [plant_firs()] * 3 + [slow] * 4, reference())
     # Joint 0's reference is one slow sweep: iteration 4 does not determine its new response
@@ -425,3 +435,70 @@ def test_on_a_short_iteration_the_growth_is_the_lifted_maps_as_the_law_shows_it(
     assert np.all(np.abs(predicted - measured) <= 0.05)  # the predictor's goal (issue 12)
     assert np.all(predicted >= measured)  # the worst direction: never below the run
     assert np.all(measured > 1.3)
+
+
+def test_scheduled_band_is_the_dense_time_varying_matrix() -> None:
+    h, f = servo_fir(8), 0.3 * servo_fir(8, bandwidth_hz=1.0)
+    schedule = np.random.default_rng(4).uniform(0.0, 1.0, T)
+    g = np.zeros((T, T))
+    for t in range(T):
+        for c in range(max(0, t - 7), t + 1):
+            g[t, c] = h[t - c] + schedule[t] * f[t - c]
+    d = np.diff(np.eye(T), axis=0)
+    expected = 2.0 * g.T @ g + 0.1 * np.eye(T) + 0.3 * d.T @ d
+    band = _lifted_band(h, f, schedule)
+    x = np.random.default_rng(0).standard_normal(T)
+    assert np.abs(dense(_band_normal(band, 2.0, 0.1, 0.3)) - expected).max() < 1e-14
+    assert np.abs(_band_apply(band, x) - g @ x).max() < 1e-15
+    assert np.abs(_band_transpose_apply(band, x) - g.T @ x).max() < 1e-15
+    # without its scheduled part it is the time-invariant band, to the last bit
+    plain = _band_normal(_lifted_band(h, np.zeros(8), schedule), 2.0, 0.1, 0.3)
+    assert np.array_equal(plain, normal_band(h, T, 2.0, 0.1, 0.3))
+
+
+PLANT_PASSES = 6
+
+
+def run_varying_plant(h: FloatArray, f: FloatArray, u: FloatArray, y_d: FloatArray) -> FloatArray:
+    """y = y_d(0) + G (u - y_d(0)) with G[t, c] = h[t - c] + s(t) f[t - c], s = the friction
+    schedule of the path y itself (a fixed point, found by repeated substitution)."""
+    x = u - y_d[0]
+    y = y_d[0] + lifted_apply(h, x)
+    for _ in range(PLANT_PASSES):
+        y = y_d[0] + lifted_apply(h, x) + friction_schedule(y) * lifted_apply(f, x)
+    return y
+
+
+def test_on_a_friction_like_plant_the_scheduled_model_learns_faster_than_one_fir() -> None:
+    # Where a joint stands or reverses (s = 1) it answers as a 1 Hz servo, elsewhere as 2 Hz, as
+    # a steep Coulomb friction makes it (docs/laws.md, "noilc", "The scheduled model").
+    h = plant_firs()
+    slow = np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.0)] * N)
+    f = slow - np.column_stack([servo_fir(TAPS + 1)] * N)
+    y_d = reference()
+    worst: dict[str, list[float]] = {}
+    predicted_change: dict[str, float] = {}
+    for second_model in ("scheduled", "keep"):
+        law = Noilc(replace(FAST, second_model=second_model), N)  # type: ignore[arg-type]
+        state = law.initial_state(y_d, y_d)
+        worst[second_model], ys, states = [], [], [state]
+        for _ in range(4):
+            y = run_varying_plant(h, f, np.asarray(state.u), y_d)
+            worst[second_model].append(worst_error(y, y_d))
+            ys.append(y)
+            state = law.update(state, y)
+            states.append(state)
+        # the model the update after iteration 2 used, against the change it made (Δy_3)
+        model, (scheduled, schedule) = law.model(states[2]), law.scheduled_model(states[2])
+        du = np.asarray(states[2].u) - states[1].u
+        change = lifted_apply(model, du) + schedule * lifted_apply(scheduled, du)
+        measured = ys[2] - ys[1]
+        predicted_change[second_model] = float(
+            np.linalg.norm(measured - change) / np.linalg.norm(measured)
+        )
+    # The plant is not linear in u (its schedule follows its own path): neither model is exact.
+    assert predicted_change["keep"] > 0.6  # one FIR: 0.75 of Δy_3 missed
+    assert predicted_change["scheduled"] < 0.75 * predicted_change["keep"]  # 0.50
+    assert worst["scheduled"][1] == worst["keep"][1]  # the same first step
+    assert worst["scheduled"][2] < 0.7 * worst["keep"][2]  # 5.9 against 9.9 mrad
+    assert worst["scheduled"][3] < 0.4 * worst["keep"][3]  # 4.3 against 15.4 mrad

@@ -436,8 +436,8 @@ def identify_response(
     )
 
 
-SCHEDULE_SPEED = 0.04 / 30.0
-"""Default speed scale v_s of :func:`friction_schedule`, rad per sample (0.04 rad/s at 30 Hz)."""
+SCHEDULE_SPEED = 0.08 / 30.0
+"""Default speed scale v_s of :func:`friction_schedule`, rad per sample (0.08 rad/s at 30 Hz)."""
 SCHEDULE_SMOOTHING = 0.2
 """Cut-off (fraction of Nyquist) of the zero-phase low-pass on the measured speed of
 :func:`friction_schedule` (3 Hz at 30 Hz: the encoder's step and the transport jitter out)."""
@@ -460,7 +460,9 @@ def friction_schedule(y: ArrayLike, speed: float = SCHEDULE_SPEED) -> FloatArray
     """
     outputs = np.asarray(y, dtype=np.float64)
     if outputs.ndim != 2 or outputs.shape[0] < 2 or not np.isfinite(outputs).all():
-        raise IdentificationError(f"y: expected finite values of shape (T >= 2, n), got {outputs.shape}")
+        raise IdentificationError(
+            f"y: expected finite values of shape (T >= 2, n), got {outputs.shape}"
+        )
     if not speed > 0.0:
         raise IdentificationError(f"speed: expected a value > 0, got {speed!r}")
     velocity = np.gradient(outputs, axis=0)

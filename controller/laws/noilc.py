@@ -74,6 +74,7 @@ from controller.laws.identification import (
     ITERATION_HIGHPASS,
     MAX_RESIDUAL,
     MIN_EXCITATION,
+    MIN_FITTED_SAMPLES,
     SCHEDULE_SPEED,
     ImpulseResponse,
     binary_dither,
@@ -138,6 +139,8 @@ EXACT_CHECK_ABOVE = 1.01
 again on the lifted map of the iteration's own length (:meth:`Noilc.lifted_growth`)."""
 LIFTED_WINDOW = (10, 20)
 """Iterations (a, b) over which :meth:`Noilc.lifted_growth` measures the lifted map's growth."""
+SCHEDULE_POINTS = 5
+"""Values of the schedule s at which :func:`predicted_growth` evaluates a scheduled model frozen."""
 POWER_ITERATIONS = 60
 """Power iterations of :func:`_spectral_norm`."""
 
@@ -219,7 +222,7 @@ class NoilcParams:
     first_update: FirstUpdate = "identify"
     first_step_gain: JointValue = 0.5
     first_highpass: float | None = ITERATION_HIGHPASS
-    second_model: SecondModel = "keep"
+    second_model: SecondModel = "scheduled"
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
@@ -241,9 +244,7 @@ class NoilcParams:
         _check_nonnegative("dither", self.dither)
         _check_count("dither_seed", self.dither_seed, 0)
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
-        _check_choice(
-            "second_model", self.second_model, ("highpass", "keep", "refit", "scheduled")
-        )
+        _check_choice("second_model", self.second_model, ("highpass", "keep", "refit", "scheduled"))
         _check_positive("schedule_speed", self.schedule_speed)
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
@@ -384,13 +385,13 @@ class Noilc:
         step = self._weights["first_step_gain"] * advance(e, 1)
         gt_e = lifted_transpose_apply(h, e)
         for j in np.flatnonzero(np.any(f != 0.0, axis=0)):
-            gt_e[:, j] = _band_transpose_apply(_lifted_band(h[:, j], f[:, j], schedule[:, j]), e[:, j])
+            gt_e[:, j] = _band_transpose_apply(
+                _lifted_band(h[:, j], f[:, j], schedule[:, j]), e[:, j]
+            )
         rhs = self._weights["q"] * gt_e - self._weights["s"] * (u - y_d)
         with single_blas_thread():
             for j in np.flatnonzero(identified):
-                factor = self._factor(
-                    h[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j]
-                )
+                factor = self._factor(h[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j])
                 if self.limits is None:
                     step[:, j] = factor.solve(rhs[:, j])
                 else:
@@ -432,7 +433,8 @@ class Noilc:
         p = self.params
         f, _ = self.scheduled_model(state)
         no_schedule = np.zeros(y_k.shape)
-        if state.y_prev is not None and p.second_model == "scheduled":
+        long_enough = y_k.shape[0] - 1 >= 2 * p.n_taps + DRIFT_TERMS + MIN_FITTED_SAMPLES
+        if state.y_prev is not None and p.second_model == "scheduled" and long_enough:
             return self._scheduled(state, y_k)
         return self._plain(state, y_k), f, no_schedule
 
@@ -441,42 +443,54 @@ class Noilc:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """The scheduled model (h, f, s) after iteration k >= 2 (``second_model: scheduled``).
 
-        Each joint whose input changed is identified from the latest differences Δu_k, Δy_k
-        with the schedule of the two iterations' mean path (:func:`identify_scheduled`): after
-        iteration 2, where the dither of u_1 makes Δu_2 broadband, always; later only where the
-        identification calls the fit reliable (a smooth Δu leaves the model as it is). The
-        update then uses the schedule of iteration k itself, the path the next input change
-        acts around. A joint with no model whose input did not change is identified from
-        iteration k alone, as in iteration 1.
+        After iteration 2 each joint whose input changed is identified from the differences
+        Δu_2, Δy_2 (broadband: the dither of u_1 left with them) with the schedule of the two
+        iterations' mean path (:func:`identify_scheduled`), and its update uses the schedule of
+        iteration 2 itself, the path the next input change acts around. Later, as with the
+        plain FIR, a joint is identified again from the latest differences only where its
+        model's prediction of Δy_k degrades (``reidentify_error``, ``reidentify_floor``) and the
+        identification calls the new fit reliable; its schedule is then renewed from iteration k.
+        Model and schedule otherwise stay, so the factorisation is reused. A joint with no
+        model whose input did not change is identified from iteration k alone, as in
+        iteration 1.
         """
         p = self.params
         assert state.y_prev is not None
         h = self.model(state)
-        f, _ = self.scheduled_model(state)
+        f, schedule = self.scheduled_model(state)
         du, dy = np.asarray(state.u) - state.past_inputs[0], y_k - state.y_prev
         moved = _rms(du) > p.min_excitation
-        if moved.any():
+        if state.k == 2:
+            schedule = np.zeros(y_k.shape)
+            attempt = moved
+        else:
+            error = _rms(dy - lifted_apply(h, du) - schedule * lifted_apply(f, du))
+            degraded = (error > p.reidentify_error * _rms(dy)) & (error > p.reidentify_floor)
+            attempt = moved & (degraded | ~np.any(h != 0.0, axis=0))
+        if attempt.any():
             mean_path = 0.5 * (y_k + state.y_prev)
-            fit = identify_scheduled(
-                du[:, moved],
-                dy[:, moved],
-                friction_schedule(mean_path, p.schedule_speed)[:, moved],
-                p.n_taps,
-                DRIFT_TERMS,
-            )
+            with single_blas_thread():  # 0.4 s of CPU at T = 1800 (threaded BLAS: 2.4 s)
+                fit = identify_scheduled(
+                    du[:, attempt],
+                    dy[:, attempt],
+                    friction_schedule(mean_path, p.schedule_speed)[:, attempt],
+                    p.n_taps,
+                    DRIFT_TERMS,
+                )
             take = (fit.excitation >= MIN_EXCITATION) & (fit.residual <= MAX_RESIDUAL)
             if state.k == 2:
                 take[:] = True
-            columns = np.flatnonzero(moved)[take]
+            columns = np.flatnonzero(attempt)[take]
             changed = columns[np.any(h[:, columns] != 0.0, axis=0)]
             h[0, columns], f[0, columns] = 0.0, 0.0
             h[1:, columns], f[1:, columns] = fit.markov[:, take], fit.scheduled[:, take]
+            schedule[:, columns] = friction_schedule(y_k, p.schedule_speed)[:, columns]
             if state.k > 2:
                 self.reidentified.extend((state.k, int(j)) for j in changed)
         rest_du, rest_dy = np.asarray(state.u) - y_k[0], y_k - y_k[0]
         missing = ~np.any(h != 0.0, axis=0) & (_rms(rest_du) > p.min_excitation)
         h = self._refit(h, rest_du, rest_dy, missing, 0, only_reliable=False)
-        return h, f, friction_schedule(y_k, p.schedule_speed)
+        return h, f, schedule
 
     def _plain(self, state: LawState, y_k: FloatArray) -> FloatArray:
         """The FIR model of the other ``second_model`` choices (the module docstring)."""
@@ -573,9 +587,17 @@ class Noilc:
         if not np.any(h != 0.0):
             raise ValueError(f"joint: joint {joint} has no model yet")
         n_samples = state.u.shape[0]
-        gt = lifted_transpose_apply(np.repeat(h[:, None], n_samples, axis=1), np.eye(n_samples))
+        f, schedule = (part[:, joint] for part in self.scheduled_model(state))
+        if np.any(f != 0.0):
+            band = _lifted_band(h, f, schedule)
+            gt = np.zeros((n_samples, n_samples))
+            for lag in range(min(band.shape[0], n_samples)):
+                columns = np.arange(n_samples - lag)
+                gt[columns, columns + lag] = band[lag, : n_samples - lag]
+        else:
+            gt = lifted_transpose_apply(np.repeat(h[:, None], n_samples, axis=1), np.eye(n_samples))
         with single_blas_thread():
-            factor = self._factor(h, joint, n_samples, state.k)
+            factor = self._factor(h, joint, n_samples, state.k, f, schedule)
             gain: FloatArray = factor.solve(float(self._weights["q"][joint]) * gt)
         return gain
 
@@ -613,7 +635,8 @@ class Noilc:
             joint,
             n_samples,
             float(self.input_weight(state.k)[joint]),
-            self.model(state)[:, joint].tobytes(),
+            self.model(state)[:, joint].tobytes()
+            + b"".join(part[:, joint].tobytes() for part in self.scheduled_model(state)),
             plant.tobytes(),
         )
         cached = self._lifted.get(key)
@@ -653,21 +676,17 @@ class Noilc:
         With a nonzero scheduled part f and its schedule (:meth:`scheduled_model`) the model is
         the time-varying G[t, c] = h[t - c] + s(t) f[t - c]."""
         r = float(self.input_weight(k)[joint])
-        varying = f is not None and schedule is not None and bool(np.any(f != 0.0))
-        key = (joint, n_samples, r, h.tobytes())
-        if varying:
-            assert f is not None and schedule is not None
-            key = (joint, n_samples, r, h.tobytes() + f.tobytes() + schedule.tobytes())
+        varying = None
+        if f is not None and schedule is not None and np.any(f != 0.0):
+            varying = _lifted_band(h, f, schedule)
+        key = (joint, n_samples, r, h.tobytes() if varying is None else varying.tobytes())
         factor = self._cache.get(key)
         if factor is None:
             w = {name: float(v[joint]) for name, v in self._weights.items()}
-            if varying:
-                assert f is not None and schedule is not None
-                band = _band_normal(
-                    _lifted_band(h, f, schedule), w["q"], r + w["s"], w["smoothing"]
-                )
-            else:
+            if varying is None:
                 band = normal_band(h, n_samples, w["q"], r + w["s"], w["smoothing"])
+            else:
+                band = _band_normal(varying, w["q"], r + w["s"], w["smoothing"])
             factor = BandCholesky(band)
             self.factorisations += 1
             _remember(self._cache, key, factor)
@@ -772,17 +791,24 @@ def predicted_growth(
         raise ValueError(f"response: expected {law.n_joints} joints, got {response.n_joints}")
     omega = np.linspace(0.0, np.pi, n_omega)
     h = law.model(state)
-    model = np.exp(-1j * np.outer(omega, np.arange(h.shape[0]))) @ h
+    f, schedule = law.scheduled_model(state)
+    phases = np.exp(-1j * np.outer(omega, np.arange(h.shape[0])))
     plant = np.exp(-1j * omega)[:, None] * response.frequency_response(omega)
     w = law._weights
     penalty = (
         law.input_weight(state.k) + w["s"] + w["smoothing"] * (2.0 - 2.0 * np.cos(omega))[:, None]
     )
-    gain = w["q"] * np.conj(model) / (w["q"] * np.abs(model) ** 2 + penalty)
     lowpass = update_filter(law.params.filter_cutoff, law.params.filter_order)
-    if lowpass is not None:
-        gain = gain * lowpass.gain(omega)[:, None]
-    radius = np.abs(1.0 - plant * gain)
+    radius = np.zeros(plant.shape)
+    # A scheduled model is evaluated frozen at SCHEDULE_POINTS values of s over the range its
+    # schedule takes (the plain FIR: f = 0, once); the largest |1 - G Q L| of them counts.
+    for fraction in np.linspace(0.0, 1.0, SCHEDULE_POINTS if np.any(f != 0.0) else 1):
+        level = schedule.min(axis=0) + fraction * (schedule.max(axis=0) - schedule.min(axis=0))
+        model = phases @ (h + level * f)
+        gain = w["q"] * np.conj(model) / (w["q"] * np.abs(model) ** 2 + penalty)
+        if lowpass is not None:
+            gain = gain * lowpass.gain(omega)[:, None]
+        radius = np.maximum(radius, np.abs(1.0 - plant * gain))
     growth: FloatArray = radius.max(axis=0)
     for j in np.flatnonzero(growth > EXACT_CHECK_ABOVE):
         growth[j] = law.lifted_growth(state, response, int(j))
