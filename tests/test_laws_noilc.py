@@ -26,7 +26,7 @@ from controller.laws.banded import (
     lifted_transpose_apply,
     normal_band,
 )
-from controller.laws.identification import ImpulseResponse, friction_schedule
+from controller.laws.identification import ImpulseResponse, friction_schedule, identify_iteration
 from controller.laws.noilc import (
     Noilc,
     NoilcParams,
@@ -478,6 +478,7 @@ def test_on_a_friction_like_plant_the_scheduled_model_learns_faster_than_one_fir
     y_d = reference()
     worst: dict[str, list[float]] = {}
     predicted_change: dict[str, float] = {}
+    growth: dict[str, float] = {}
     for second_model in ("scheduled", "keep"):
         law = Noilc(replace(FAST, second_model=second_model), N)  # type: ignore[arg-type]
         state = law.initial_state(y_d, y_d)
@@ -496,9 +497,16 @@ def test_on_a_friction_like_plant_the_scheduled_model_learns_faster_than_one_fir
         predicted_change[second_model] = float(
             np.linalg.norm(measured - change) / np.linalg.norm(measured)
         )
+        # the daemon's check: one FIR per joint from the dithered iteration 1, as the session
+        session_plant = identify_iteration(states[0].u, ys[0], n_taps=TAPS)
+        growth[second_model] = float(predicted_growth(law, states[2], session_plant)[0].max())
     # The plant is not linear in u (its schedule follows its own path): neither model is exact.
     assert predicted_change["keep"] > 0.6  # one FIR: 0.75 of Δy_3 missed
     assert predicted_change["scheduled"] < 0.75 * predicted_change["keep"]  # 0.50
     assert worst["scheduled"][1] == worst["keep"][1]  # the same first step
     assert worst["scheduled"][2] < 0.7 * worst["keep"][2]  # 5.9 against 9.9 mrad
     assert worst["scheduled"][3] < 0.4 * worst["keep"][3]  # 4.3 against 15.4 mrad
+    # the session's FIR is the plant averaged along the path; with the law's scheduled part
+    # about that average the prediction stays at 1 (docs/laws.md, "The scheduled model")
+    assert growth["scheduled"] < 1.01
+    assert growth["keep"] < 1.01

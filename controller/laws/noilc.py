@@ -29,9 +29,19 @@ Around the step:
   By default the fit is made above the dither's high-pass (``first_highpass``), the band that
   predicts the later, smaller steps best; the trajectory's own response, below it, enters with a
   small weight.
-* **After iteration 2** (``second_model``, default "keep") iteration 1's model stays;
-  "highpass" identifies iteration 1 again above the high-pass (after a whole-band first model),
-  "refit" from the differences u_2 - u_1, y_2 - y_1 (docs/laws.md, "noilc").
+* **After iteration 2** (``second_model``, default "scheduled") each joint's model becomes the
+  time-varying FIR G[t, c] = h[t - c] + s(t) f[t - c]: s(t) in (0, 1] is the friction schedule
+  of the measured path (:func:`~controller.laws.identification.friction_schedule`, 1 where the
+  joint stands or reverses, towards 0 above ``schedule_speed``), h and f are identified together
+  from the differences u_2 - u_1, y_2 - y_1 (broadband: the dither left with them,
+  :func:`~controller.laws.identification.identify_scheduled`). A smooth Coulomb friction makes
+  the response to a small input change slower where the joint moves slowly than where it moves
+  fast, which one FIR per joint cannot follow (docs/laws.md, "noilc", "The scheduled model").
+  The update uses the schedule of iteration 2's path. G is lower-triangular with the band of h,
+  so GᵀG is a band again and the banded Cholesky is unchanged. On an iteration too short for
+  the 2 n_taps parameters and the drift terms it falls back to "keep". "keep": iteration 1's
+  model stays; "highpass" identifies iteration 1 again above the high-pass (after a whole-band
+  first model), "refit" from the differences (one FIR).
 * **Re-identification.** From iteration 3 on, the model predicts the change of the output,
   Δy_k = y_k - y_{k-1} ≈ G Δu_k. Where the measured prediction error is above
   ``reidentify_error`` times |Δy_k| and above ``reidentify_floor`` (RMS over the iteration), the
@@ -39,6 +49,8 @@ Around the step:
   which the repeating d cancels), or where Δu_k does not excite, from u_k - y_k(0), y_k - y_k(0)
   as in iteration 1. The new model replaces the old one only where the identification calls it
   reliable (the data excite the response's fast part): a smooth Δu leaves it to the prior.
+  A scheduled model is identified again the same way (as a scheduled model, its schedule
+  renewed from iteration k); otherwise model and schedule stay, and so does the factorisation.
 * **Limits.** With the guard's :class:`~controller.safety.SafetyLimits`, the step is the exact
   minimiser of J inside the joint position range (a box on u_{k+1}, primal-dual active set on the
   band); the optional Q-filter follows, then the guard's own saturation (position clip and
@@ -195,15 +207,21 @@ class NoilcParams:
     first_highpass : the cut-off (fraction of Nyquist, in (0, 1)) of the high-pass above which
         iteration 1's model is fitted (the dither's band; the trajectory's own response, below,
         enters with a small weight), or None for the whole band.
-    second_model : the model of the updates from iteration 2 on: "keep" (iteration 1's model
-        stays), "highpass" (every joint identified again from iteration 1, above
-        ``ITERATION_HIGHPASS``: for a whole-band first model) or "refit" (identified again from
+    second_model : the model of the updates from iteration 2 on: "scheduled" (the default: the
+        time-varying FIR h + s(t) f on the friction schedule s, identified from the differences
+        u_2 - u_1, y_2 - y_1), "keep" (iteration 1's model stays), "highpass" (every joint
+        identified again from iteration 1, above ``ITERATION_HIGHPASS``: for a whole-band first
+        model) or "refit" (identified again from
         the differences u_2 - u_1, y_2 - y_1). From iteration 3 on, each is re-identified where
         its prediction degrades.
     min_excitation : RMS input change (rad) below which data do not identify a joint, > 0.
     reidentify_error : relative prediction error of Δy above which a joint is re-identified, > 0.
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
         (the patient's fresh disturbance), > 0.
+    schedule_speed : the speed scale (rad per sample, > 0) of the friction schedule
+        s = 1 / (1 + (v / schedule_speed)²) of the scheduled model; the default is 0.08 rad/s
+        at 30 Hz (0.04 and 0.08 rad/s predicted the simulator's next Δy alike, 0.08 was faster
+        on the drinking task, docs/laws.md).
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
         MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
         the band where a re-identified model's phase can be wrong and the input then grows
@@ -273,7 +291,8 @@ class Noilc:
     ----------
     params : the parameter set; weights and gains may be per joint.
     n_joints : number of columns n.
-    identify : the identification of the joints' FIRs (:data:`Identify`).
+    identify : the identification of the joints' FIRs (:data:`Identify`); the scheduled
+        model (``second_model: scheduled``) is identified by :func:`identify_scheduled`.
     limits : the guard's limits; with them every input the law returns is inside the position
         range and the step limit. None: no limits (the engine's guard still saturates).
     """
@@ -606,7 +625,8 @@ class Noilc:
 
         The frozen update Δu = Q L e_k (:meth:`learning_matrix`, then the Q-filter on each column)
         on the plant G of ``response`` (u(t) first in y(t+1)), over the iteration's own T samples,
-        is the dense (T, T) map A = I - G Q L, e_{k+1} = A e_k. Its growth is
+        is the dense (T, T) map A = I - G Q L, e_{k+1} = A e_k (for a scheduled model G is the
+        response plus diag(s - s̄) F, as in :func:`predicted_growth`). Its growth is
         (|A^b|₂ / |A^a|₂)^(1 / (b - a)) with (a, b) = :data:`LIFTED_WINDOW`: the most any error
         can grow per iteration over those iterations, once the first iterations' transient is
         over. Not A's eigenvalues: A is far from normal (G is causal, L is not), and for such maps
@@ -647,6 +667,13 @@ class Noilc:
             gain = self._filter(gain)  # Q L: the filter runs along t on each column
         eye = np.eye(n_samples)
         lifted_plant = lifted_apply(np.repeat(plant[:, None], n_samples, axis=1), eye)
+        h = self.model(state)[:, joint]
+        f, schedule = (part[:, joint] for part in self.scheduled_model(state))
+        if np.any(f != 0.0):  # the plant with the law's scheduled part (see predicted_growth)
+            level = _plant_level(h[:, None], f[:, None], schedule[:, None], response, joint)[0]
+            lifted_plant += (schedule - level)[:, None] * lifted_apply(
+                np.repeat(f[:, None], n_samples, axis=1), eye
+            )
         first, last = LIFTED_WINDOW
         with single_blas_thread():
             error_map = eye - lifted_plant @ gain
@@ -745,6 +772,30 @@ def _band_normal(band: FloatArray, q: float, r: float, smoothing: float) -> Floa
     return ab
 
 
+def _plant_level(
+    h: FloatArray,
+    f: FloatArray,
+    schedule: FloatArray,
+    response: ImpulseResponse,
+    first_joint: int = 0,
+) -> FloatArray:
+    """Per joint, the schedule level s̄ at which a scheduled model h + s̄ f is closest to the
+    plain FIR of ``response`` (least squares over the taps, s̄ within the range the schedule
+    takes; 0 where f = 0), shape (n,).
+
+    ``h``, ``f`` : (b + 1, n) as :meth:`Noilc.model`; ``schedule`` : (T, n); the columns are the
+    response's joints ``first_joint``, ``first_joint + 1``, ...
+    """
+    plain = np.zeros(h.shape)
+    markov = response.markov[:, first_joint : first_joint + h.shape[1]]
+    taps = min(markov.shape[0], h.shape[0] - 1)
+    plain[1 : 1 + taps] = markov[:taps]
+    energy = np.sum(f * f, axis=0)
+    level = np.sum(f * (plain - h), axis=0) / np.where(energy > 0.0, energy, 1.0)
+    clipped: FloatArray = np.clip(level, schedule.min(axis=0), schedule.max(axis=0))
+    return np.where(energy > 0.0, clipped, 0.0)
+
+
 def _remember(cache: dict[CacheKey, Cached], key: CacheKey, value: Cached) -> None:
     """Store ``value`` under ``key``, whose first field is the joint; a joint keeps at most
     :data:`CACHE_PER_JOINT` entries, the oldest of its entries goes first."""
@@ -766,6 +817,15 @@ def predicted_growth(
     growth is max over ω in [0, π] of |1 - G Q L|: 1 where the law does not learn (high
     frequencies), below 1 where it does, above 1 where the model's phase or gain is so far off
     that the update makes the error grow.
+
+    A scheduled model (``second_model: scheduled``, :meth:`Noilc.scheduled_model`) is evaluated
+    frozen at :data:`SCHEDULE_POINTS` levels s over the range its schedule takes: the law's
+    model h + s f against the plant G + (s - s̄) f. The plant's FIR G (``response``, one FIR per
+    joint fitted over a whole iteration) is the response averaged along the path, s̄ the level
+    at which the law's model is closest to it (:func:`_plant_level`), and how the response
+    varies about it is the law's own f: a FIR alone cannot hold that variation, and against G
+    alone the law read 1.7-2.3 on the simulator while its error fell by 0.85-0.97 per iteration
+    (docs/laws.md, "noilc", "The scheduled model"). So a wrong h shows, a wrong f does not.
 
     That frequency form holds for an iteration much longer than every feature of the model's
     response. A joint where it exceeds :data:`EXACT_CHECK_ABOVE` is evaluated again on the
@@ -800,6 +860,7 @@ def predicted_growth(
     )
     lowpass = update_filter(law.params.filter_cutoff, law.params.filter_order)
     radius = np.zeros(plant.shape)
+    plant_level = _plant_level(h, f, schedule, response)
     # A scheduled model is evaluated frozen at SCHEDULE_POINTS values of s over the range its
     # schedule takes (the plain FIR: f = 0, once); the largest |1 - G Q L| of them counts.
     for fraction in np.linspace(0.0, 1.0, SCHEDULE_POINTS if np.any(f != 0.0) else 1):
@@ -808,7 +869,8 @@ def predicted_growth(
         gain = w["q"] * np.conj(model) / (w["q"] * np.abs(model) ** 2 + penalty)
         if lowpass is not None:
             gain = gain * lowpass.gain(omega)[:, None]
-        radius = np.maximum(radius, np.abs(1.0 - plant * gain))
+        plant_at_level = plant + phases @ ((level - plant_level) * f)
+        radius = np.maximum(radius, np.abs(1.0 - plant_at_level * gain))
     growth: FloatArray = radius.max(axis=0)
     for j in np.flatnonzero(growth > EXACT_CHECK_ABOVE):
         growth[j] = law.lifted_growth(state, response, int(j))
