@@ -29,9 +29,19 @@ Around the step:
   By default the fit is made above the dither's high-pass (``first_highpass``), the band that
   predicts the later, smaller steps best; the trajectory's own response, below it, enters with a
   small weight.
-* **After iteration 2** (``second_model``, default "keep") iteration 1's model stays;
-  "highpass" identifies iteration 1 again above the high-pass (after a whole-band first model),
-  "refit" from the differences u_2 - u_1, y_2 - y_1 (docs/laws.md, "noilc").
+* **After iteration 2** (``second_model``, default "scheduled") each joint's model becomes the
+  time-varying FIR G[t, c] = h[t - c] + s(t) f[t - c]: s(t) in (0, 1] is the friction schedule
+  of the measured path (:func:`~controller.laws.identification.friction_schedule`, 1 where the
+  joint stands or reverses, towards 0 above ``schedule_speed``), h and f are identified together
+  from the differences u_2 - u_1, y_2 - y_1 (broadband: the dither left with them,
+  :func:`~controller.laws.identification.identify_scheduled`). A smooth Coulomb friction makes
+  the response to a small input change slower where the joint moves slowly than where it moves
+  fast, which one FIR per joint cannot follow (docs/laws.md, "noilc", "The scheduled model").
+  The update uses the schedule of iteration 2's path. G is lower-triangular with the band of h,
+  so GᵀG is a band again and the banded Cholesky is unchanged. On an iteration too short for
+  the 2 n_taps parameters and the drift terms it falls back to "keep". "keep": iteration 1's
+  model stays; "highpass" identifies iteration 1 again above the high-pass (after a whole-band
+  first model), "refit" from the differences (one FIR).
 * **Re-identification.** From iteration 3 on, the model predicts the change of the output,
   Δy_k = y_k - y_{k-1} ≈ G Δu_k. Where the measured prediction error is above
   ``reidentify_error`` times |Δy_k| and above ``reidentify_floor`` (RMS over the iteration), the
@@ -39,6 +49,8 @@ Around the step:
   which the repeating d cancels), or where Δu_k does not excite, from u_k - y_k(0), y_k - y_k(0)
   as in iteration 1. The new model replaces the old one only where the identification calls it
   reliable (the data excite the response's fast part): a smooth Δu leaves it to the prior.
+  A scheduled model is identified again the same way (as a scheduled model, its schedule
+  renewed from iteration k); otherwise model and schedule stay, and so does the factorisation.
 * **Limits.** With the guard's :class:`~controller.safety.SafetyLimits`, the step is the exact
   minimiser of J inside the joint position range (a box on u_{k+1}, primal-dual active set on the
   band); the optional Q-filter follows, then the guard's own saturation (position clip and
@@ -74,9 +86,13 @@ from controller.laws.identification import (
     ITERATION_HIGHPASS,
     MAX_RESIDUAL,
     MIN_EXCITATION,
+    MIN_FITTED_SAMPLES,
+    SCHEDULE_SPEED,
     ImpulseResponse,
     binary_dither,
+    friction_schedule,
     identify_response,
+    identify_scheduled,
 )
 from controller.laws.parameters import (
     JointValue,
@@ -123,7 +139,7 @@ def identify_markov(
 
 
 FirstUpdate = Literal["identify", "p-type"]
-SecondModel = Literal["highpass", "keep", "refit"]
+SecondModel = Literal["highpass", "keep", "refit", "scheduled"]
 
 CACHE_PER_JOINT = 4
 """Factorisations, and lifted growths, kept per joint (the current model and a few earlier
@@ -135,6 +151,8 @@ EXACT_CHECK_ABOVE = 1.01
 again on the lifted map of the iteration's own length (:meth:`Noilc.lifted_growth`)."""
 LIFTED_WINDOW = (10, 20)
 """Iterations (a, b) over which :meth:`Noilc.lifted_growth` measures the lifted map's growth."""
+SCHEDULE_POINTS = 5
+"""Values of the schedule s at which :func:`predicted_growth` evaluates a scheduled model frozen."""
 POWER_ITERATIONS = 60
 """Power iterations of :func:`_spectral_norm`."""
 
@@ -189,15 +207,21 @@ class NoilcParams:
     first_highpass : the cut-off (fraction of Nyquist, in (0, 1)) of the high-pass above which
         iteration 1's model is fitted (the dither's band; the trajectory's own response, below,
         enters with a small weight), or None for the whole band.
-    second_model : the model of the updates from iteration 2 on: "keep" (iteration 1's model
-        stays), "highpass" (every joint identified again from iteration 1, above
-        ``ITERATION_HIGHPASS``: for a whole-band first model) or "refit" (identified again from
+    second_model : the model of the updates from iteration 2 on: "scheduled" (the default: the
+        time-varying FIR h + s(t) f on the friction schedule s, identified from the differences
+        u_2 - u_1, y_2 - y_1), "keep" (iteration 1's model stays), "highpass" (every joint
+        identified again from iteration 1, above ``ITERATION_HIGHPASS``: for a whole-band first
+        model) or "refit" (identified again from
         the differences u_2 - u_1, y_2 - y_1). From iteration 3 on, each is re-identified where
         its prediction degrades.
     min_excitation : RMS input change (rad) below which data do not identify a joint, > 0.
     reidentify_error : relative prediction error of Δy above which a joint is re-identified, > 0.
     reidentify_floor : RMS prediction error (rad) under which a joint is never re-identified
         (the patient's fresh disturbance), > 0.
+    schedule_speed : the speed scale (rad per sample, > 0) of the friction schedule
+        s = 1 / (1 + (v / schedule_speed)²) of the scheduled model; the default is 0.08 rad/s
+        at 30 Hz (0.04 and 0.08 rad/s predicted the simulator's next Δy alike, 0.08 was faster
+        on the drinking task, docs/laws.md).
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
         MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
         the band where a re-identified model's phase can be wrong and the input then grows
@@ -216,10 +240,11 @@ class NoilcParams:
     first_update: FirstUpdate = "identify"
     first_step_gain: JointValue = 0.5
     first_highpass: float | None = ITERATION_HIGHPASS
-    second_model: SecondModel = "keep"
+    second_model: SecondModel = "scheduled"
     min_excitation: float = 1e-3
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
+    schedule_speed: float = SCHEDULE_SPEED
     filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
@@ -237,7 +262,8 @@ class NoilcParams:
         _check_nonnegative("dither", self.dither)
         _check_count("dither_seed", self.dither_seed, 0)
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
-        _check_choice("second_model", self.second_model, ("highpass", "keep", "refit"))
+        _check_choice("second_model", self.second_model, ("highpass", "keep", "refit", "scheduled"))
+        _check_positive("schedule_speed", self.schedule_speed)
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
@@ -265,7 +291,8 @@ class Noilc:
     ----------
     params : the parameter set; weights and gains may be per joint.
     n_joints : number of columns n.
-    identify : the identification of the joints' FIRs (:data:`Identify`).
+    identify : the identification of the joints' FIRs (:data:`Identify`); the scheduled
+        model (``second_model: scheduled``) is identified by :func:`identify_scheduled`.
     limits : the guard's limits; with them every input the law returns is inside the position
         range and the step limit. None: no limits (the engine's guard still saturates).
     """
@@ -339,6 +366,19 @@ class Noilc:
         """
         return np.array(state.phi[0][: self.params.n_taps + 1])
 
+    def scheduled_model(self, state: LawState) -> tuple[FloatArray, FloatArray]:
+        """The scheduled part of the model ``state`` holds: (f, s).
+
+        With ``second_model: scheduled`` the lifted model of joint j is
+        G[t, c] = h[t - c] + s(t) f[t - c] (0 <= t - c <= n_taps), h = :meth:`model`,
+        f shape (n_taps + 1, n) with f[0] = 0, s shape (T, n) the friction schedule of the latest
+        iteration (:func:`controller.laws.identification.friction_schedule`). Zeros where the
+        model is the plain FIR (every joint of the other ``second_model`` choices).
+        """
+        if len(state.phi) < 3:
+            return np.zeros((self.params.n_taps + 1, self.n_joints)), np.zeros(state.u.shape)
+        return np.array(state.phi[1][: self.params.n_taps + 1]), np.array(state.phi[2])
+
     def update(self, state: LawState, y: ArrayLike) -> LawState:
         """The state holding u_{k+1}, from the outputs y_k of the iteration run with ``state.u``.
 
@@ -353,7 +393,7 @@ class Noilc:
         if y_k.shape != state.u.shape:
             raise ValueError(f"y: expected shape {state.u.shape}, got {y_k.shape}")
         y_d = state.y_d
-        h = self._identified(state, y_k)
+        h, f, schedule = self._identified(state, y_k)
         # The dither leaves with u_1: the step starts from u_1 without it, and the error the
         # model must remove is e_1 plus the dither's response.
         dither = self.dither(y_k.shape[0]) if state.k == 1 else np.zeros(y_k.shape)
@@ -362,10 +402,15 @@ class Noilc:
 
         identified = np.any(h != 0.0, axis=0)
         step = self._weights["first_step_gain"] * advance(e, 1)
-        rhs = self._weights["q"] * lifted_transpose_apply(h, e) - self._weights["s"] * (u - y_d)
+        gt_e = lifted_transpose_apply(h, e)
+        for j in np.flatnonzero(np.any(f != 0.0, axis=0)):
+            gt_e[:, j] = _band_transpose_apply(
+                _lifted_band(h[:, j], f[:, j], schedule[:, j]), e[:, j]
+            )
+        rhs = self._weights["q"] * gt_e - self._weights["s"] * (u - y_d)
         with single_blas_thread():
             for j in np.flatnonzero(identified):
-                factor = self._factor(h[:, j], int(j), u.shape[0], state.k)
+                factor = self._factor(h[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j])
                 if self.limits is None:
                     step[:, j] = factor.solve(rhs[:, j])
                 else:
@@ -380,6 +425,11 @@ class Noilc:
 
         padded = np.zeros(u.shape)
         padded[: h.shape[0]] = h
+        phi: tuple[FloatArray, ...] = (readonly(padded),)
+        if self.params.second_model == "scheduled":
+            padded_f = np.zeros(u.shape)
+            padded_f[: f.shape[0]] = f
+            phi = (readonly(padded), readonly(padded_f), readonly(schedule))
         return LawState(
             law=self.name,
             k=state.k + 1,
@@ -387,13 +437,82 @@ class Noilc:
             y_d=y_d,
             past_inputs=(state.u,),
             y_prev=frozen_array(y_k),
-            phi=(readonly(padded),),
+            phi=phi,
             psi=state.psi,
             dd=state.dd,
         )
 
-    def _identified(self, state: LawState, y_k: FloatArray) -> FloatArray:
-        """The model for this update (see the module docstring for when it is identified)."""
+    def _identified(
+        self, state: LawState, y_k: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The model (h, f, s) for this update (the module docstring says when it is identified).
+
+        f and s are zero except with ``second_model: scheduled`` (:meth:`scheduled_model`).
+        """
+        p = self.params
+        f, _ = self.scheduled_model(state)
+        no_schedule = np.zeros(y_k.shape)
+        long_enough = y_k.shape[0] - 1 >= 2 * p.n_taps + DRIFT_TERMS + MIN_FITTED_SAMPLES
+        if state.y_prev is not None and p.second_model == "scheduled" and long_enough:
+            return self._scheduled(state, y_k)
+        return self._plain(state, y_k), f, no_schedule
+
+    def _scheduled(
+        self, state: LawState, y_k: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """The scheduled model (h, f, s) after iteration k >= 2 (``second_model: scheduled``).
+
+        After iteration 2 each joint whose input changed is identified from the differences
+        Δu_2, Δy_2 (broadband: the dither of u_1 left with them) with the schedule of the two
+        iterations' mean path (:func:`identify_scheduled`), and its update uses the schedule of
+        iteration 2 itself, the path the next input change acts around. Later, as with the
+        plain FIR, a joint is identified again from the latest differences only where its
+        model's prediction of Δy_k degrades (``reidentify_error``, ``reidentify_floor``) and the
+        identification calls the new fit reliable; its schedule is then renewed from iteration k.
+        Model and schedule otherwise stay, so the factorisation is reused. A joint with no
+        model whose input did not change is identified from iteration k alone, as in
+        iteration 1.
+        """
+        p = self.params
+        assert state.y_prev is not None
+        h = self.model(state)
+        f, schedule = self.scheduled_model(state)
+        du, dy = np.asarray(state.u) - state.past_inputs[0], y_k - state.y_prev
+        moved = _rms(du) > p.min_excitation
+        if state.k == 2:
+            schedule = np.zeros(y_k.shape)
+            attempt = moved
+        else:
+            error = _rms(dy - lifted_apply(h, du) - schedule * lifted_apply(f, du))
+            degraded = (error > p.reidentify_error * _rms(dy)) & (error > p.reidentify_floor)
+            attempt = moved & (degraded | ~np.any(h != 0.0, axis=0))
+        if attempt.any():
+            mean_path = 0.5 * (y_k + state.y_prev)
+            with single_blas_thread():  # 0.4 s of CPU at T = 1800 (threaded BLAS: 2.4 s)
+                fit = identify_scheduled(
+                    du[:, attempt],
+                    dy[:, attempt],
+                    friction_schedule(mean_path, p.schedule_speed)[:, attempt],
+                    p.n_taps,
+                    DRIFT_TERMS,
+                )
+            take = (fit.excitation >= MIN_EXCITATION) & (fit.residual <= MAX_RESIDUAL)
+            if state.k == 2:
+                take[:] = True
+            columns = np.flatnonzero(attempt)[take]
+            changed = columns[np.any(h[:, columns] != 0.0, axis=0)]
+            h[0, columns], f[0, columns] = 0.0, 0.0
+            h[1:, columns], f[1:, columns] = fit.markov[:, take], fit.scheduled[:, take]
+            schedule[:, columns] = friction_schedule(y_k, p.schedule_speed)[:, columns]
+            if state.k > 2:
+                self.reidentified.extend((state.k, int(j)) for j in changed)
+        rest_du, rest_dy = np.asarray(state.u) - y_k[0], y_k - y_k[0]
+        missing = ~np.any(h != 0.0, axis=0) & (_rms(rest_du) > p.min_excitation)
+        h = self._refit(h, rest_du, rest_dy, missing, 0, only_reliable=False)
+        return h, f, schedule
+
+    def _plain(self, state: LawState, y_k: FloatArray) -> FloatArray:
+        """The FIR model of the other ``second_model`` choices (the module docstring)."""
         p = self.params
         u = np.asarray(state.u)
         h = self.model(state)
@@ -487,9 +606,17 @@ class Noilc:
         if not np.any(h != 0.0):
             raise ValueError(f"joint: joint {joint} has no model yet")
         n_samples = state.u.shape[0]
-        gt = lifted_transpose_apply(np.repeat(h[:, None], n_samples, axis=1), np.eye(n_samples))
+        f, schedule = (part[:, joint] for part in self.scheduled_model(state))
+        if np.any(f != 0.0):
+            band = _lifted_band(h, f, schedule)
+            gt = np.zeros((n_samples, n_samples))
+            for lag in range(min(band.shape[0], n_samples)):
+                columns = np.arange(n_samples - lag)
+                gt[columns, columns + lag] = band[lag, : n_samples - lag]
+        else:
+            gt = lifted_transpose_apply(np.repeat(h[:, None], n_samples, axis=1), np.eye(n_samples))
         with single_blas_thread():
-            factor = self._factor(h, joint, n_samples, state.k)
+            factor = self._factor(h, joint, n_samples, state.k, f, schedule)
             gain: FloatArray = factor.solve(float(self._weights["q"][joint]) * gt)
         return gain
 
@@ -498,7 +625,8 @@ class Noilc:
 
         The frozen update Δu = Q L e_k (:meth:`learning_matrix`, then the Q-filter on each column)
         on the plant G of ``response`` (u(t) first in y(t+1)), over the iteration's own T samples,
-        is the dense (T, T) map A = I - G Q L, e_{k+1} = A e_k. Its growth is
+        is the dense (T, T) map A = I - G Q L, e_{k+1} = A e_k (for a scheduled model G is the
+        response plus diag(s - s̄) F, as in :func:`predicted_growth`). Its growth is
         (|A^b|₂ / |A^a|₂)^(1 / (b - a)) with (a, b) = :data:`LIFTED_WINDOW`: the most any error
         can grow per iteration over those iterations, once the first iterations' transient is
         over. Not A's eigenvalues: A is far from normal (G is causal, L is not), and for such maps
@@ -527,7 +655,8 @@ class Noilc:
             joint,
             n_samples,
             float(self.input_weight(state.k)[joint]),
-            self.model(state)[:, joint].tobytes(),
+            self.model(state)[:, joint].tobytes()
+            + b"".join(part[:, joint].tobytes() for part in self.scheduled_model(state)),
             plant.tobytes(),
         )
         cached = self._lifted.get(key)
@@ -538,6 +667,13 @@ class Noilc:
             gain = self._filter(gain)  # Q L: the filter runs along t on each column
         eye = np.eye(n_samples)
         lifted_plant = lifted_apply(np.repeat(plant[:, None], n_samples, axis=1), eye)
+        h = self.model(state)[:, joint]
+        f, schedule = (part[:, joint] for part in self.scheduled_model(state))
+        if np.any(f != 0.0):  # the plant with the law's scheduled part (see predicted_growth)
+            level = _plant_level(h[:, None], f[:, None], schedule[:, None], response, joint)[0]
+            lifted_plant += (schedule - level)[:, None] * lifted_apply(
+                np.repeat(f[:, None], n_samples, axis=1), eye
+            )
         first, last = LIFTED_WINDOW
         with single_blas_thread():
             error_map = eye - lifted_plant @ gain
@@ -553,18 +689,111 @@ class Noilc:
         weight: FloatArray = np.minimum(self._weights["r"] * growth, self._weights["r_max"])
         return weight
 
-    def _factor(self, h: FloatArray, joint: int, n_samples: int, k: int) -> BandCholesky:
-        """The factorised normal matrix of one joint's model, from the cache when it is there."""
+    def _factor(
+        self,
+        h: FloatArray,
+        joint: int,
+        n_samples: int,
+        k: int,
+        f: FloatArray | None = None,
+        schedule: FloatArray | None = None,
+    ) -> BandCholesky:
+        """The factorised normal matrix of one joint's model, from the cache when it is there.
+
+        With a nonzero scheduled part f and its schedule (:meth:`scheduled_model`) the model is
+        the time-varying G[t, c] = h[t - c] + s(t) f[t - c]."""
         r = float(self.input_weight(k)[joint])
-        key = (joint, n_samples, r, h.tobytes())
+        varying = None
+        if f is not None and schedule is not None and np.any(f != 0.0):
+            varying = _lifted_band(h, f, schedule)
+        key = (joint, n_samples, r, h.tobytes() if varying is None else varying.tobytes())
         factor = self._cache.get(key)
         if factor is None:
             w = {name: float(v[joint]) for name, v in self._weights.items()}
-            band = normal_band(h, n_samples, w["q"], r + w["s"], w["smoothing"])
+            if varying is None:
+                band = normal_band(h, n_samples, w["q"], r + w["s"], w["smoothing"])
+            else:
+                band = _band_normal(varying, w["q"], r + w["s"], w["smoothing"])
             factor = BandCholesky(band)
             self.factorisations += 1
             _remember(self._cache, key, factor)
         return factor
+
+
+def _lifted_band(h: FloatArray, f: FloatArray, schedule: FloatArray) -> FloatArray:
+    """The band of one joint's time-varying lifted model, gb[l, c] = G[c + l, c].
+
+    G[t, c] = h[t - c] + schedule[t] f[t - c] for 0 <= t - c < len(h), 0 elsewhere; h, f shape
+    (b + 1,), schedule shape (T,); gb shape (b + 1, T), zero past the end (c + l > T - 1).
+    """
+    n_taps, n_samples = h.size, schedule.size
+    band = np.zeros((n_taps, n_samples))
+    for lag in range(min(n_taps, n_samples)):
+        band[lag, : n_samples - lag] = h[lag] + schedule[lag:] * f[lag]
+    return band
+
+
+def _band_apply(band: FloatArray, x: FloatArray) -> FloatArray:
+    """G x for the band ``band`` of :func:`_lifted_band`, x shape (T,)."""
+    n_samples = x.size
+    out = np.zeros(n_samples)
+    for lag in range(min(band.shape[0], n_samples)):
+        out[lag:] += band[lag, : n_samples - lag] * x[: n_samples - lag]
+    return out
+
+
+def _band_transpose_apply(band: FloatArray, e: FloatArray) -> FloatArray:
+    """Gᵀ e for the band ``band`` of :func:`_lifted_band`, e shape (T,)."""
+    n_samples = e.size
+    out = np.zeros(n_samples)
+    for lag in range(min(band.shape[0], n_samples)):
+        out[: n_samples - lag] += band[lag, : n_samples - lag] * e[lag:]
+    return out
+
+
+def _band_normal(band: FloatArray, q: float, r: float, smoothing: float) -> FloatArray:
+    """The band of q GᵀG + r I + smoothing DᵀD for the band of :func:`_lifted_band`, in the
+    upper form of :func:`controller.laws.banded.normal_band` (the same matrix where G is
+    time-invariant)."""
+    n_taps, n_samples = max(band.shape[0], 2), band.shape[1]
+    b = n_taps - 1
+    ab = np.zeros((n_taps, n_samples))
+    # (GᵀG)[c - m, c] = sum_l G[c + l, c - m] G[c + l, c] = sum_l band[l + m, c - m] band[l, c].
+    for m in range(min(band.shape[0], n_samples)):
+        total = np.zeros(n_samples - m)
+        for lag in range(band.shape[0] - m):
+            total += band[lag + m, : n_samples - m] * band[lag, m:]
+        ab[b - m, m:] = q * total
+    ab[b] += r
+    if smoothing > 0.0:
+        ab[b, 1:-1] += 2.0 * smoothing
+        ab[b, [0, -1]] += smoothing
+        ab[b - 1, 1:] -= smoothing
+    return ab
+
+
+def _plant_level(
+    h: FloatArray,
+    f: FloatArray,
+    schedule: FloatArray,
+    response: ImpulseResponse,
+    first_joint: int = 0,
+) -> FloatArray:
+    """Per joint, the schedule level s̄ at which a scheduled model h + s̄ f is closest to the
+    plain FIR of ``response`` (least squares over the taps, s̄ within the range the schedule
+    takes; 0 where f = 0), shape (n,).
+
+    ``h``, ``f`` : (b + 1, n) as :meth:`Noilc.model`; ``schedule`` : (T, n); the columns are the
+    response's joints ``first_joint``, ``first_joint + 1``, ...
+    """
+    plain = np.zeros(h.shape)
+    markov = response.markov[:, first_joint : first_joint + h.shape[1]]
+    taps = min(markov.shape[0], h.shape[0] - 1)
+    plain[1 : 1 + taps] = markov[:taps]
+    energy = np.sum(f * f, axis=0)
+    level = np.sum(f * (plain - h), axis=0) / np.where(energy > 0.0, energy, 1.0)
+    clipped: FloatArray = np.clip(level, schedule.min(axis=0), schedule.max(axis=0))
+    return np.where(energy > 0.0, clipped, 0.0)
 
 
 def _remember(cache: dict[CacheKey, Cached], key: CacheKey, value: Cached) -> None:
@@ -588,6 +817,15 @@ def predicted_growth(
     growth is max over ω in [0, π] of |1 - G Q L|: 1 where the law does not learn (high
     frequencies), below 1 where it does, above 1 where the model's phase or gain is so far off
     that the update makes the error grow.
+
+    A scheduled model (``second_model: scheduled``, :meth:`Noilc.scheduled_model`) is evaluated
+    frozen at :data:`SCHEDULE_POINTS` levels s over the range its schedule takes: the law's
+    model h + s f against the plant G + (s - s̄) f. The plant's FIR G (``response``, one FIR per
+    joint fitted over a whole iteration) is the response averaged along the path, s̄ the level
+    at which the law's model is closest to it (:func:`_plant_level`), and how the response
+    varies about it is the law's own f: a FIR alone cannot hold that variation, and against G
+    alone the law read 1.7-2.3 on the simulator while its error fell by 0.85-0.97 per iteration
+    (docs/laws.md, "noilc", "The scheduled model"). So a wrong h shows, a wrong f does not.
 
     That frequency form holds for an iteration much longer than every feature of the model's
     response. A joint where it exceeds :data:`EXACT_CHECK_ABOVE` is evaluated again on the
@@ -613,17 +851,26 @@ def predicted_growth(
         raise ValueError(f"response: expected {law.n_joints} joints, got {response.n_joints}")
     omega = np.linspace(0.0, np.pi, n_omega)
     h = law.model(state)
-    model = np.exp(-1j * np.outer(omega, np.arange(h.shape[0]))) @ h
+    f, schedule = law.scheduled_model(state)
+    phases = np.exp(-1j * np.outer(omega, np.arange(h.shape[0])))
     plant = np.exp(-1j * omega)[:, None] * response.frequency_response(omega)
     w = law._weights
     penalty = (
         law.input_weight(state.k) + w["s"] + w["smoothing"] * (2.0 - 2.0 * np.cos(omega))[:, None]
     )
-    gain = w["q"] * np.conj(model) / (w["q"] * np.abs(model) ** 2 + penalty)
     lowpass = update_filter(law.params.filter_cutoff, law.params.filter_order)
-    if lowpass is not None:
-        gain = gain * lowpass.gain(omega)[:, None]
-    radius = np.abs(1.0 - plant * gain)
+    radius = np.zeros(plant.shape)
+    plant_level = _plant_level(h, f, schedule, response)
+    # A scheduled model is evaluated frozen at SCHEDULE_POINTS values of s over the range its
+    # schedule takes (the plain FIR: f = 0, once); the largest |1 - G Q L| of them counts.
+    for fraction in np.linspace(0.0, 1.0, SCHEDULE_POINTS if np.any(f != 0.0) else 1):
+        level = schedule.min(axis=0) + fraction * (schedule.max(axis=0) - schedule.min(axis=0))
+        model = phases @ (h + level * f)
+        gain = w["q"] * np.conj(model) / (w["q"] * np.abs(model) ** 2 + penalty)
+        if lowpass is not None:
+            gain = gain * lowpass.gain(omega)[:, None]
+        plant_at_level = plant + phases @ ((level - plant_level) * f)
+        radius = np.maximum(radius, np.abs(1.0 - plant_at_level * gain))
     growth: FloatArray = radius.max(axis=0)
     for j in np.flatnonzero(growth > EXACT_CHECK_ABOVE):
         growth[j] = law.lifted_growth(state, response, int(j))
