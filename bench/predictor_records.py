@@ -3,26 +3,35 @@
 Usage::
 
     .venv/bin/python bench/predictor_records.py RECORD.npz [...] [--windows 2-12 12-25]
-        [--replay] [--config FILE]
+        [--replay [--every-update] [--table 12-25] [--unexplained 11-19 20-22]] [--config FILE]
 
 Each record is an :class:`experiments.robot_runs.RunRecord` (``kst-experiments tables`` and
 ``bench/bench_noilc_sim.py`` write them). Printed per record, per joint A1..A7:
 
 * ``predicted``: the daemon's prediction as the run recorded it, after the update of the
-  identification iteration (:attr:`RunRecord.predicted_growth`), and the worst joint's over the run;
+  identification iteration (:attr:`RunRecord.predicted_growth`: the asymptotic growth for the
+  records made before the predicted growth became the projection), and the worst over the run;
 * ``measured W``: the measured growth over each 1-based window W of iterations
   (:func:`experiments.statistics.run_growth`: exp of the slope of log RMS error, one sample ahead);
 * ``guard``: the samples the guard changed in each iteration of the windows (a saturated input
   bounds a growing law: the measured growth is then the guard's, not the law's);
 * with ``--replay`` (MFAILC and UCHAILC records): the law re-run on the recorded outputs through the
-  session's own identification (:class:`controller.stability.StabilityMonitor`, configuration
-  ``--config``, the record's variant), which reproduces the recorded prediction, and
-  ``window W``: the frozen law's map on the identified response, run from the error of the
-  identification iteration with a fresh white error of the identification's residual size in
-  every iteration (:func:`controller.laws.predictor.project_errors` with ``noise``), measured over
-  W as the runs are. It is what a measurement over W sees if the arm were the identified
-  response: the asymptotic growth is reached only once the growing band dominates, and a
-  difference between ``window W`` and ``measured W`` is the plant's, not the window's.
+  session's own identification and prediction (:class:`controller.stability.StabilityMonitor`
+  with the configuration's guard, ``--config``, the record's variant): ``asymptotic again``
+  (reproduces the recorded prediction of the older records), ``predicted (the daemon's now)``
+  (the projection through the guard over k + 11 .. k + 24); ``window W`` and ``window W, guard``:
+  the frozen law's map on the identified response, run from the error of the identification
+  iteration with a fresh white error of the identification's residual size in every iteration
+  (:func:`controller.laws.predictor.project_errors` with ``noise``), without and with the guard,
+  measured over W as the runs are. A difference between ``window W, guard`` and ``measured W`` is
+  the plant's (it is not the identified response), not the window's or the guard's;
+* ``--every-update``: the prediction after every update to the end (where the daemon would stop);
+* ``--table W``: a markdown row per record at the end, predicted against measured over W;
+* ``--unexplained TRAIN TEST``: what explains the change between consecutive iterations that the
+  identified response leaves out (:func:`unexplained_shares`).
+
+The prediction is a function of the recorded u and y only, so these figures are the ones the
+daemon would report for the same runs.
 """
 
 from __future__ import annotations
@@ -36,6 +45,7 @@ import numpy as np
 
 from controller.config import load_config
 from controller.laws import law_from_config
+from controller.laws.identification import ImpulseResponse, friction_schedule, output_change
 from controller.laws.mfailc import Mfailc
 from controller.laws.predictor import measured_growth, project_errors
 from controller.laws.uchailc import Uchailc
@@ -64,12 +74,13 @@ def replayed_windows(
     config_path: Path,
     windows: list[tuple[int, int]],
     every_update: bool = False,
-) -> dict[str, np.ndarray] | None:
+) -> tuple[dict[str, np.ndarray], ImpulseResponse | None] | None:
     """The law re-run on the record (see the module docstring); None for a law without a map.
 
     With ``every_update`` the replay goes on to the record's last iteration and ``"after each
     update"`` holds the worst joint's predicted growth after every update (K,), NaN before the
-    identification: what the daemon would have said, and so where it would have stopped."""
+    identification: what the daemon would have said, and so where it would have stopped. The
+    identified response comes back with the figures (None if the record was not identified)."""
     config = load_config(config_path)
     variant = catalogue(config.laws)[record.variant]
     law = law_from_config(variant.law, dict(variant.params), n_joints=record.y_d.shape[1])
@@ -115,11 +126,11 @@ def replayed_windows(
                     guarded, first - k - 1, end - k - 1
                 )
             if not every_update:
-                return out
+                return out, response
         state = law.update(told, y)
     if every_update:
         out["after each update"] = after
-    return out
+    return out, monitor.response
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -135,6 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--table", type=window, default=None, metavar="W",
         help="with --replay: end with a markdown row per record, predicted against measured over W",
+    )  # fmt: skip
+    parser.add_argument(
+        "--unexplained", type=window, nargs=2, default=None, metavar=("TRAIN", "TEST"),
+        help="with --replay: what explains the change between consecutive iterations that the "
+        "identified response does not (fitted over TRAIN, scored over TEST, 1-based)",
     )  # fmt: skip
     args = parser.parse_args(argv)
     rows: list[str] = []
@@ -157,8 +173,9 @@ def main(argv: list[str] | None = None) -> int:
             saturated = record.saturated[first_k - 1 : last_k].tolist()
             print(f"  measured {first_k}-{last_k}: {joints(growth)}; guard {saturated}")
         if args.replay:
-            replayed = replayed_windows(record, args.config, args.windows, args.every_update)
-            for name, values in (replayed or {}).items():
+            result = replayed_windows(record, args.config, args.windows, args.every_update)
+            replayed, response = result if result is not None else ({}, None)
+            for name, values in replayed.items():
                 if name != "after each update":
                     print(f"  {name}: {joints(values)}")
             if replayed and "after each update" in replayed:
@@ -171,6 +188,10 @@ def main(argv: list[str] | None = None) -> int:
                       f"-{np.nanmax(after):.3f}, last {after[known[-1]]:.3f}; above 1 + "
                       f"{margin:g} after {over.size} of {known.size} updates, "
                       f"{first_over}")  # fmt: skip
+            if args.unexplained is not None and response is not None:
+                for name, values in unexplained_shares(record, response, *args.unexplained).items():
+                    print(f"  unexplained by the own response, held-out share explained by {name}: "
+                          f"{joints(values)}")  # fmt: skip
             measured = None if args.table is None else run_growth(record, args.table)
             if replayed and measured is not None:
                 rows.append(table_row(path.stem, replayed, measured))
@@ -180,6 +201,69 @@ def main(argv: list[str] | None = None) -> int:
         print("|---|---|---|---|---|---|")
         print("\n".join(rows))
     return 0
+
+
+UNEXPLAINED_TAPS = 15
+"""Taps of the own corrections and 10 of each cross response in :func:`unexplained_shares`."""
+
+
+def _lagged(x: np.ndarray, n_taps: int) -> np.ndarray:
+    """Regressors X[t, i] = x(t - i), zero before t = 0, shape (T, n_taps)."""
+    out = np.zeros((x.shape[0], n_taps))
+    for i in range(n_taps):
+        out[i:, i] = x[: x.shape[0] - i]
+    return out
+
+
+def unexplained_shares(
+    record: RunRecord, response: ImpulseResponse, train: tuple[int, int], test: tuple[int, int]
+) -> dict[str, np.ndarray]:
+    """What explains the part of Δy_k = y_k - y_{k-1} that the identified response leaves out.
+
+    For every joint j, the residual r = Δy_j - G_j Δu_j of the iteration pairs (k-1, k) with k in
+    ``train`` (1-based; the law's updates, mrad, far above the fresh error once it grows) is
+    fitted by ridge regression (1e-2 of the mean diagonal) on: a correction of the joint's own
+    response (15 taps); the same plus one scaled by the friction schedule s(t) of the two
+    iterations (:func:`controller.laws.identification.friction_schedule`: 1 where the joint
+    moves slowly, towards 0 above 0.08 rad/s; a response that depends on the joint's speed, as a
+    Coulomb friction's does); and that plus 10 taps of every other joint's Δu (linear coupling).
+    Returned per model: the share of r's energy over ``test`` it explains (1 - Σe²/Σr²; 0 or less:
+    nothing out of sample), shape (n,).
+    """
+    models = ("own", "own + speed-scheduled own", "own + speed-scheduled own + cross")
+    n = record.y_d.shape[1]
+    shares = {name: np.zeros(n) for name in models}
+    for j in range(n):
+
+        def rows(k: int, model: str, joint: int = j) -> tuple[np.ndarray, np.ndarray]:
+            du, dy = record.u[k - 1] - record.u[k - 2], record.y[k - 1] - record.y[k - 2]
+            residual = (dy - output_change(response.markov, du))[1:, joint]
+            speed = friction_schedule(record.y[k - 1]) + friction_schedule(record.y[k - 2])
+            schedule = 0.5 * speed[1:, joint : joint + 1]
+            own = _lagged(du[:-1, joint], UNEXPLAINED_TAPS)
+            columns = [own]
+            if model != "own":
+                columns.append(schedule * own)
+            if model == models[2]:
+                columns += [_lagged(du[:-1, m], 10) for m in range(n) if m != joint]
+            return np.hstack(columns), residual
+
+        for model in models:
+            x, r = (
+                np.concatenate(parts)
+                for parts in zip(
+                    *(rows(k, model) for k in range(train[0], train[1] + 1)), strict=True
+                )
+            )
+            ridge = 1e-2 * np.trace(x.T @ x) / x.shape[1]
+            g = np.linalg.solve(x.T @ x + ridge * np.eye(x.shape[1]), x.T @ r)
+            errors = energy = 0.0
+            for k in range(test[0], test[1] + 1):
+                x_test, r_test = rows(k, model)
+                e = r_test - x_test @ g
+                errors, energy = errors + float(e @ e), energy + float(r_test @ r_test)
+            shares[model][j] = 1.0 - errors / energy
+    return shares
 
 
 def table_row(name: str, replayed: dict[str, np.ndarray], measured: np.ndarray) -> str:
