@@ -18,8 +18,11 @@ iteration, so that the daemon and the experiments identify and predict the same 
    * the **predicted growth** (what the daemon reports and stops on): what a measurement over
      the iterations k + 11 .. k + 24 will see, the frozen law's map run forward in the time
      domain from the error just measured, through the engine's guard (``limits``, the
-     ``saturate`` policy) and with a fresh error of the identification's residual size in every
-     iteration (:func:`controller.laws.predictor.projected_growth`);
+     ``saturate`` policy), with a fresh error of the identification's residual size in every
+     iteration, on the speed-scheduled response identified from the same iteration
+     (:func:`controller.laws.scheduled.identify_speed_scheduled`, its schedule following the
+     projected outputs; the per-joint response where that fit fails)
+     (:func:`controller.laws.predictor.projected_growth`);
    * the **asymptotic growth**: max over ω of the spectral radius of the map
      (:func:`controller.laws.predictor.predict_stability`), what an error component is
      multiplied by once the law's memory has settled, without the guard.
@@ -51,6 +54,7 @@ from controller.laws.identification import (
 )
 from controller.laws.noilc import Noilc, predicted_growth
 from controller.laws.predictor import predict_stability, projected_growth
+from controller.laws.scheduled import SpeedScheduledResponse, identify_speed_scheduled
 from controller.log import get_logger
 from controller.safety import GuardPolicy, SafetyLimits, guard_input
 
@@ -158,6 +162,7 @@ class StabilityMonitor:
         self.seed = seed
         self.limits = limits
         self.response: ImpulseResponse | None = None
+        self.scheduled: SpeedScheduledResponse | None = None
         self.identified_at: int | None = None
         self.last = Stability()
         self._learned: tuple[LawState, FloatArray] | None = None
@@ -191,12 +196,22 @@ class StabilityMonitor:
             log.warning("stability.unidentified", k=state.k, error=str(exc))
             return learned_state, y
         self.response, self.identified_at = response, state.k
+        try:
+            self.scheduled = identify_speed_scheduled(data.u_sent, data.y, response)
+        except IdentificationError as exc:
+            log.warning("stability.unscheduled", k=state.k, error=str(exc))
         log.info(
             "stability.identified",
             k=state.k,
             residual=np.round(response.residual, 3).tolist(),
             gain=np.round(response.dc_gain, 3).tolist(),
             reliable=response.reliable,
+            held_out=None
+            if self.scheduled is None
+            else np.round(self.scheduled.held_out_plain, 3).tolist(),
+            held_out_scheduled=None
+            if self.scheduled is None
+            else np.round(self.scheduled.held_out, 3).tolist(),
         )
         if dither is not None:
             y = y - response.output_change(dither)
@@ -239,7 +254,13 @@ class StabilityMonitor:
             if learned is not None and learned[0].k + 1 == state.k:
                 before, y = learned
                 per_joint = projected_growth(
-                    law, before, y, response, guard=self.guard_for(y), noise=response.noise_std
+                    law,
+                    before,
+                    y,
+                    response,
+                    guard=self.guard_for(y),
+                    noise=response.noise_std,
+                    plant=self.scheduled,
                 )
         elif isinstance(law, Noilc) and state.k >= 2:
             per_joint = predicted_growth(law, state, response)[0]

@@ -85,8 +85,9 @@ def test_the_asymptotic_figures_come_back_from_the_dict_too() -> None:
 
 def test_the_monitor_predicts_through_the_engines_guard() -> None:
     """The paper's UCHAILC identified from a dithered iteration of the lagging servo: with the
-    guard's limits the monitor's predicted growth is the projection through that guard, below the
-    one without a guard; the asymptotic growth is the same for both and above either."""
+    guard's limits the monitor's predicted growth is the projection through that guard (on the
+    speed-scheduled response of the same iteration), below the one without a guard; the
+    asymptotic growth is the same for both and above either."""
     y_d = reference()
     step = np.abs(np.diff(y_d, axis=0)).max(axis=0)
     limits = SafetyLimits(
@@ -108,8 +109,15 @@ def test_the_monitor_predicts_through_the_engines_guard() -> None:
     (with_guard, monitor, law, told, y), (without, *_) = results
     response = monitor.response
     assert response is not None
+    assert monitor.scheduled is not None  # the projection runs on the speed-scheduled response
     expected = projected_growth(
-        law, told, y, response, guard=monitor.guard_for(y), noise=response.noise_std
+        law,
+        told,
+        y,
+        response,
+        guard=monitor.guard_for(y),
+        noise=response.noise_std,
+        plant=monitor.scheduled,
     )
     assert with_guard.per_joint == pytest.approx(tuple(expected), abs=1e-12)
     assert with_guard.predicted_growth is not None

@@ -103,7 +103,7 @@ class CoupledResponse:
         return out
 
 
-def _lagged(x: FloatArray, n_taps: int) -> FloatArray:
+def lagged(x: FloatArray, n_taps: int) -> FloatArray:
     """Regressors X[t, i] = x(t - i), zero before t = 0, shape (T, n_taps)."""
     out = np.zeros((x.shape[0], n_taps))
     for i in range(min(n_taps, x.shape[0])):
@@ -111,12 +111,63 @@ def _lagged(x: FloatArray, n_taps: int) -> FloatArray:
     return out
 
 
-def _prior_factor(decay: float, n_taps: int) -> FloatArray:
+def prior_factor(decay: float, n_taps: int) -> FloatArray:
     """L with L Lᵀ = the TC kernel λ^max(i, i') of ``n_taps`` taps."""
     index = np.arange(n_taps)
     kernel = decay ** np.maximum.outer(index, index)
     factor: FloatArray = linalg.cholesky(kernel + 1e-12 * np.eye(n_taps), lower=True)
     return factor
+
+
+class IterationFit:
+    """The bands and held-out folds of a fit to one iteration's T - 1 output samples.
+
+    ``bands`` stacks the high band (above ``ITERATION_HIGHPASS``) on the low band weighted by
+    ``LOW_BAND_WEIGHT``, as :func:`~controller.laws.identification.identify_iteration` fits;
+    ``held_out`` scores a design on the folds of the module docstring and picks the ridge ratio;
+    ``solve`` fits on all samples.
+    """
+
+    def __init__(self, n_fit: int) -> None:
+        self._sos = signal.butter(HIGHPASS_ORDER, ITERATION_HIGHPASS, "high", output="sos")
+        held = (np.arange(n_fit) // FOLD_BLOCK) % FOLDS
+        self.fold_of = np.concatenate((held, held))  # the high band's rows, then the low band's
+        self.high_rows = np.arange(2 * n_fit) < n_fit
+
+    def bands(self, values: FloatArray) -> FloatArray:
+        """The high band stacked on the weighted low band, along axis 0."""
+        high: FloatArray = signal.sosfiltfilt(self._sos, values, axis=0)
+        return np.concatenate((high, LOW_BAND_WEIGHT * (values - high)))
+
+    def held_out(self, x: FloatArray, target: FloatArray) -> tuple[float, float]:
+        """(normalised held-out residual of the high band, its ridge ratio) at the best ratio."""
+        normal_all, moment_all = x.T @ x, x.T @ target
+        normal_scale = float(np.trace(normal_all)) / x.shape[1]
+        squared, energy = np.zeros(len(RATIOS)), 0.0  # held out: Σ residual² per ratio, Σ y²
+        for fold in range(FOLDS):
+            rows = self.fold_of == fold
+            test = rows & self.high_rows
+            # the training normal equations: all samples' minus the held-out block's
+            normal = normal_all - x[rows].T @ x[rows]
+            moment = moment_all - x[rows].T @ target[rows]
+            eigenvalues, vectors = linalg.eigh(normal)
+            shrunk = 1.0 / (np.maximum(eigenvalues, 0.0)[:, None] + RATIOS * normal_scale)
+            thetas = vectors @ ((vectors.T @ moment)[:, None] * shrunk)  # (p, ratios)
+            residual = target[test][:, None] - x[test] @ thetas
+            squared += np.einsum("ij,ij->j", residual, residual)
+            energy += float(target[test] @ target[test])
+        scores = np.sqrt(squared / max(energy, 1e-300))
+        best = int(np.argmin(scores))
+        return float(scores[best]), float(RATIOS[best])
+
+    def solve(self, x: FloatArray, target: FloatArray, ratio: float) -> tuple[FloatArray, float]:
+        """(θ fitted on all samples at ``ratio``, std of its high-band residual)."""
+        normal = x.T @ x
+        normal_scale = float(np.trace(normal)) / x.shape[1]
+        theta: FloatArray = linalg.solve(
+            normal + ratio * normal_scale * np.eye(x.shape[1]), x.T @ target, assume_a="pos"
+        )
+        return theta, float(np.std((target - x @ theta)[self.high_rows]))
 
 
 def _design(own_block: FloatArray, cross_blocks: list[FloatArray], scale: float) -> FloatArray:
@@ -153,61 +204,27 @@ def identify_coupled(
         raise IdentificationError(f"cross_taps: expected 1..{own.n_taps}, got {cross_taps!r}")
     start = outputs[:1]
     du, dy = inputs - start, outputs - start
-    sos = signal.butter(HIGHPASS_ORDER, ITERATION_HIGHPASS, "high", output="sos")
-
-    def bands(values: FloatArray) -> FloatArray:
-        """The high band stacked on the weighted low band, along axis 0."""
-        high: FloatArray = signal.sosfiltfilt(sos, values, axis=0)
-        return np.concatenate((high, LOW_BAND_WEIGHT * (values - high)))
-
-    n_fit = du.shape[0] - 1
-    blocks = [bands(_lagged(du[:-1, m], own.n_taps)) for m in range(n)]
-    held = (np.arange(n_fit) // FOLD_BLOCK) % FOLDS
-    fold_of = np.concatenate((held, held))  # the high band's rows, then the low band's
-    high_rows = np.arange(2 * n_fit) < n_fit
+    fit = IterationFit(du.shape[0] - 1)
+    blocks = [fit.bands(lagged(du[:-1, m], own.n_taps)) for m in range(n)]
     markov = np.zeros((own.n_taps, n, n))
     held_out, held_out_own, scale, noise_std = (np.zeros(n) for _ in range(4))
     for j in range(n):
-        target = bands(dy[1:, j])
-        own_factor = _prior_factor(float(own.decay[j]), own.n_taps)
+        target = fit.bands(dy[1:, j])
+        own_factor = prior_factor(float(own.decay[j]), own.n_taps)
         cross_factor = own_factor[:cross_taps, :cross_taps]
         others = [m for m in range(n) if m != j]
         own_block = blocks[j] @ own_factor
         cross_blocks = [blocks[m][:, :cross_taps] @ cross_factor for m in others]
-
         best: tuple[float, float, float] | None = None  # (held-out residual, s, ratio)
         for s in CROSS_SCALES:
-            x = _design(own_block, cross_blocks, s)
-            normal_all, moment_all = x.T @ x, x.T @ target
-            normal_scale = float(np.trace(normal_all)) / x.shape[1]
-            squared, energy = np.zeros(len(RATIOS)), 0.0  # held out: Σ residual² per ratio, Σ y²
-            for fold in range(FOLDS):
-                rows, test = fold_of == fold, (fold_of == fold) & high_rows
-                # the training normal equations: all samples' minus the held-out block's
-                normal = normal_all - x[rows].T @ x[rows]
-                moment = moment_all - x[rows].T @ target[rows]
-                eigenvalues, vectors = linalg.eigh(normal)
-                shrunk = 1.0 / (np.maximum(eigenvalues, 0.0)[:, None] + RATIOS * normal_scale)
-                thetas = vectors @ ((vectors.T @ moment)[:, None] * shrunk)  # (p, ratios)
-                residual = target[test][:, None] - x[test] @ thetas
-                squared += np.einsum("ij,ij->j", residual, residual)
-                energy += float(target[test] @ target[test])
-            scores = np.sqrt(squared / max(energy, 1e-300))
-            r = int(np.argmin(scores))
+            score, ratio = fit.held_out(_design(own_block, cross_blocks, s), target)
             if s == 0.0:
-                held_out_own[j] = scores[r]
-            if best is None or scores[r] < best[0]:
-                best = (float(scores[r]), s, float(RATIOS[r]))
+                held_out_own[j] = score
+            if best is None or score < best[0]:
+                best = (score, s, ratio)
         assert best is not None
         held_out[j], scale[j], ratio = best
-        x = _design(own_block, cross_blocks, float(scale[j]))
-        normal = x.T @ x
-        normal_scale = float(np.trace(normal)) / x.shape[1]
-        theta = linalg.solve(
-            normal + ratio * normal_scale * np.eye(x.shape[1]), x.T @ target, assume_a="pos"
-        )
-        fitted = (target - x @ theta)[high_rows]
-        noise_std[j] = float(np.std(fitted))
+        theta, noise_std[j] = fit.solve(_design(own_block, cross_blocks, scale[j]), target, ratio)
         markov[:, j, j] = own_factor @ theta[: own.n_taps]
         if scale[j] > 0.0:
             cross = theta[own.n_taps :].reshape(len(others), cross_taps)

@@ -68,6 +68,7 @@ from controller.laws.filters import update_filter
 from controller.laws.identification import ImpulseResponse, output_change
 from controller.laws.mfailc import Mfailc
 from controller.laws.parameters import MfailcParams, UchailcParams, per_joint
+from controller.laws.scheduled import SpeedScheduledResponse
 from controller.laws.state import FloatArray, LawState
 from controller.laws.uchailc import Uchailc, inverse_scale
 
@@ -388,9 +389,11 @@ def project_errors(
         learns from the input sent, so a saturated input change is what the next iteration's
         error and memory see. None: no guard.
     plant : Plant, optional
-        The response of the outputs to the input changes the projection runs on (for example a
-        coupled model, :class:`controller.laws.coupled.CoupledResponse`); None: ``response``.
-        ``response`` stays the law's own model where the law has one.
+        The response of the outputs to the input changes the projection runs on (a coupled
+        model, :class:`controller.laws.coupled.CoupledResponse`, or a speed-scheduled one,
+        :class:`controller.laws.scheduled.SpeedScheduledResponse`, whose schedule then follows
+        ``y`` and each projected iteration's outputs y_d - e); None: ``response``. ``response``
+        stays the law's own model where the law has one.
     """
     gains = frozen_gains(law, state)
     outputs = np.asarray(y, dtype=np.float64)
@@ -403,10 +406,14 @@ def project_errors(
 
         return apply
 
-    actual = response if plant is None else plant
+    # a speed-scheduled response follows the outputs: those measured, then each projected one's
+    scheduled = plant if isinstance(plant, SpeedScheduledResponse) else None
+    actual: list[Plant] = [
+        response if plant is None else plant if scheduled is None else scheduled.at(outputs)
+    ]
 
     def apply_g(v: Signal) -> Signal:
-        return advance(actual.output_change(v), gains.lead)
+        return advance(actual[0].output_change(v), gains.lead)
 
     apply_model = None if gains.model is None else lifted(gains.model)
     apply_f: Operator | None = None
@@ -449,6 +456,10 @@ def project_errors(
             previous = 0.0 if drawn is None else drawn
             drawn = fresh * rng.standard_normal(e.shape)
             x[0] = x[0] - previous + drawn
+        if scheduled is not None:
+            projected_y = np.array(state.y_d, dtype=np.float64)
+            projected_y[gains.lead :] -= x[0][: x[0].shape[0] - gains.lead]
+            actual[0] = scheduled.at(projected_y)
         norms.append(np.sqrt(np.mean(x[0] * x[0], axis=0)))
     projected: FloatArray = np.array(norms)
     return projected
