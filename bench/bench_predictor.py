@@ -18,7 +18,8 @@ Cases and what is compared (every case, the daemon's predicted growth first):
 * ``predicted``: the daemon's figure (:func:`controller.laws.predictor.projected_growth`, as
   :class:`controller.stability.StabilityMonitor` computes it): the frozen map run forward from the
   error of the identification iteration k through the engine's guard, with a fresh error of the
-  identification's residual size per iteration, measured over k + 11 .. k + 24 (12-25 after
+  identification's residual size per iteration, on the speed-scheduled response identified from
+  the same iteration, measured over k + 11 .. k + 24 (12-25 after
   k = 1, 13-26 after the paper's constant u_1), against the growth measured over the same window.
 * ``uchailc-paper`` (the paper's parameters; u_1 = y_d, and its posture u_1): also the asymptotic
   growth (the frozen law's iteration-domain characteristic roots, no guard) against the growth
@@ -60,6 +61,7 @@ from controller.laws.predictor import (
     project_errors,
     projected_growth,
 )
+from controller.laws.scheduled import identify_speed_scheduled
 from controller.laws.uchailc import Uchailc
 from controller.metrics import iteration_metrics
 from controller.resources import SIM_CONFIG
@@ -191,8 +193,9 @@ async def learning_run(
                 guard = functools.partial(saturated, start=np.asarray(data.y[0]), limits=limits)
 
                 started = time.process_time()
+                scheduled = identify_speed_scheduled(data.u_sent, data.y, response)
                 predicted = projected_growth(
-                    law, state, y, response, guard=guard, noise=response.noise_std
+                    law, state, y, response, guard=guard, noise=response.noise_std, plant=scheduled
                 )
                 prediction = {
                     "asymptotic": stability.per_joint,
