@@ -18,9 +18,10 @@ Cases and what is compared (every case, the daemon's predicted growth first):
 * ``predicted``: the daemon's figure (:func:`controller.laws.predictor.projected_growth`, as
   :class:`controller.stability.StabilityMonitor` computes it): the frozen map run forward from the
   error of the identification iteration k through the engine's guard, with a fresh error of the
-  identification's residual size per iteration, on the speed-scheduled response identified from
-  the same iteration, measured over k + 11 .. k + 24 (12-25 after
+  identification's residual size per iteration, measured over k + 11 .. k + 24 (12-25 after
   k = 1, 13-26 after the paper's constant u_1), against the growth measured over the same window.
+* ``scheduled``: the same projection on the speed-scheduled response of the same iteration
+  (:func:`controller.laws.scheduled.identify_speed_scheduled`; ``uchailc-paper`` cases).
 * ``uchailc-paper`` (the paper's parameters; u_1 = y_d, and its posture u_1): also the asymptotic
   growth (the frozen law's iteration-domain characteristic roots, no guard) against the growth
   measured over the same window.
@@ -108,7 +109,7 @@ class Case:
     initial_input: str = "desired"
 
 
-ASYMPTOTIC = ("predicted", "asymptotic")
+ASYMPTOTIC = ("predicted", "scheduled", "asymptotic")
 PROJECTED = ("predicted", "projected")
 CASES = (
     Case("uchailc-paper", "uchailc-paper", PAPER, 25, ASYMPTOTIC, (12, 25)),
@@ -193,14 +194,18 @@ async def learning_run(
                 guard = functools.partial(saturated, start=np.asarray(data.y[0]), limits=limits)
 
                 started = time.process_time()
-                scheduled = identify_speed_scheduled(data.u_sent, data.y, response)
                 predicted = projected_growth(
-                    law, state, y, response, guard=guard, noise=response.noise_std, plant=scheduled
+                    law, state, y, response, guard=guard, noise=response.noise_std
                 )
+                scheduled = projected_growth(
+                    law, state, y, response, guard=guard, noise=response.noise_std,
+                    plant=identify_speed_scheduled(data.u_sent, data.y, response),
+                )  # fmt: skip
                 prediction = {
                     "asymptotic": stability.per_joint,
                     "projected": measured_growth(projected, window[0] - k, window[1] - k),
                     "predicted": predicted,
+                    "scheduled": scheduled,
                     "predicted_window": [k + w for w in PROJECTION_WINDOW],
                     "predicted_cpu_s": time.process_time() - started,
                     "residual": response.residual,
@@ -278,7 +283,8 @@ def run_case(
         **{
             k: result[k]
             for k in (
-                "identified_at", "asymptotic", "projected", "predicted", "predicted_window",
+                "identified_at", "asymptotic", "projected", "predicted", "scheduled",
+                "predicted_window",
                 "predicted_cpu_s", "residual", "reliable",
             )
         },
@@ -307,10 +313,9 @@ def main(argv: list[str] | None = None) -> int:
             result = run_case(case, seed, args.log_dir, args.save_dir, args.patient)
             for compared in case.compare:
                 predicted = result[compared]
-                measured = result[
-                    "measured_predicted_window" if compared == "predicted" else "measured"
-                ]
-                first, last = result["predicted_window"] if compared == "predicted" else case.window
+                daemons = compared in ("predicted", "scheduled")
+                measured = result["measured_predicted_window" if daemons else "measured"]
+                first, last = result["predicted_window"] if daemons else case.window
                 for joint in range(7):
                     diff = float(predicted[joint] - measured[joint])
                     worst = max(worst, abs(diff))

@@ -26,6 +26,8 @@ Each record is an :class:`experiments.robot_runs.RunRecord` (``kst-experiments t
   measured over W as the runs are. A difference between ``window W, guard`` and ``measured W`` is
   the plant's (it is not the identified response), not the window's or the guard's;
 * ``--every-update``: the prediction after every update to the end (where the daemon would stop);
+* ``--speed-scheduled``: the daemon's figure projected on the speed-scheduled response
+  (:class:`controller.stability.StabilityMonitor` ``speed_scheduled``);
 * ``--table W``: a markdown row per record at the end, predicted against measured over W;
 * ``--unexplained TRAIN TEST``: what explains the change between consecutive iterations that the
   identified response leaves out (:func:`unexplained_shares`).
@@ -74,6 +76,7 @@ def replayed_windows(
     config_path: Path,
     windows: list[tuple[int, int]],
     every_update: bool = False,
+    speed_scheduled: bool = False,
 ) -> tuple[dict[str, np.ndarray], ImpulseResponse | None] | None:
     """The law re-run on the record (see the module docstring); None for a law without a map.
 
@@ -92,6 +95,7 @@ def replayed_windows(
         config.session.identification_dither_rad,
         config.session.identification_seed,
         limits=limits if config.safety.guard_policy == "saturate" else None,
+        speed_scheduled=speed_scheduled,
     )
     state = law.initial_state(
         np.asarray(initial_input(trajectory, variant.initial_input)), record.y_d
@@ -148,6 +152,10 @@ def main(argv: list[str] | None = None) -> int:
         help="with --replay: end with a markdown row per record, predicted against measured over W",
     )  # fmt: skip
     parser.add_argument(
+        "--speed-scheduled", action="store_true",
+        help="with --replay: the daemon's figure on the speed-scheduled response",
+    )  # fmt: skip
+    parser.add_argument(
         "--unexplained", type=window, nargs=2, default=None, metavar=("TRAIN", "TEST"),
         help="with --replay: what explains the change between consecutive iterations that the "
         "identified response does not (fitted over TRAIN, scored over TEST, 1-based)",
@@ -173,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
             saturated = record.saturated[first_k - 1 : last_k].tolist()
             print(f"  measured {first_k}-{last_k}: {joints(growth)}; guard {saturated}")
         if args.replay:
-            result = replayed_windows(record, args.config, args.windows, args.every_update)
+            result = replayed_windows(
+                record, args.config, args.windows, args.every_update, args.speed_scheduled
+            )
             replayed, response = result if result is not None else ({}, None)
             for name, values in replayed.items():
                 if name != "after each update":

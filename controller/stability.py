@@ -19,9 +19,9 @@ iteration, so that the daemon and the experiments identify and predict the same 
      the iterations k + 11 .. k + 24 will see, the frozen law's map run forward in the time
      domain from the error just measured, through the engine's guard (``limits``, the
      ``saturate`` policy), with a fresh error of the identification's residual size in every
-     iteration, on the speed-scheduled response identified from the same iteration
-     (:func:`controller.laws.scheduled.identify_speed_scheduled`, its schedule following the
-     projected outputs; the per-joint response where that fit fails)
+     iteration, on the per-joint response (with ``speed_scheduled``, on the speed-scheduled
+     one of the same iteration, :func:`controller.laws.scheduled.identify_speed_scheduled`, its
+     schedule following the projected outputs)
      (:func:`controller.laws.predictor.projected_growth`);
    * the **asymptotic growth**: max over ω of the spectral radius of the map
      (:func:`controller.laws.predictor.predict_stability`), what an error component is
@@ -151,16 +151,26 @@ class StabilityMonitor:
         The limits the engine's guard saturates every input to (``safety.guard_policy:
         saturate``); the predicted growth runs the projection through the same guard. None: no
         guard in the projection (a ``refuse`` policy refuses the input instead).
+    speed_scheduled : bool
+        Project on the speed-scheduled response of the identification iteration
+        (:func:`controller.laws.scheduled.identify_speed_scheduled`) instead of the per-joint one.
+        Off by default: on the recorded runs it predicts better, on other dither draws worse
+        (docs/laws.md, "What the per-joint model misses").
     """
 
     def __init__(
-        self, dither_rad: float, seed: int = 0, limits: SafetyLimits | None = None
+        self,
+        dither_rad: float,
+        seed: int = 0,
+        limits: SafetyLimits | None = None,
+        speed_scheduled: bool = False,
     ) -> None:
         if not np.isfinite(dither_rad) or dither_rad < 0.0:
             raise ValueError(f"dither_rad: expected a finite value >= 0, got {dither_rad!r}")
         self.dither_rad = dither_rad
         self.seed = seed
         self.limits = limits
+        self.speed_scheduled = speed_scheduled
         self.response: ImpulseResponse | None = None
         self.scheduled: SpeedScheduledResponse | None = None
         self.identified_at: int | None = None
@@ -196,10 +206,11 @@ class StabilityMonitor:
             log.warning("stability.unidentified", k=state.k, error=str(exc))
             return learned_state, y
         self.response, self.identified_at = response, state.k
-        try:
-            self.scheduled = identify_speed_scheduled(data.u_sent, data.y, response)
-        except IdentificationError as exc:
-            log.warning("stability.unscheduled", k=state.k, error=str(exc))
+        if self.speed_scheduled:
+            try:
+                self.scheduled = identify_speed_scheduled(data.u_sent, data.y, response)
+            except IdentificationError as exc:
+                log.warning("stability.unscheduled", k=state.k, error=str(exc))
         log.info(
             "stability.identified",
             k=state.k,

@@ -85,9 +85,8 @@ def test_the_asymptotic_figures_come_back_from_the_dict_too() -> None:
 
 def test_the_monitor_predicts_through_the_engines_guard() -> None:
     """The paper's UCHAILC identified from a dithered iteration of the lagging servo: with the
-    guard's limits the monitor's predicted growth is the projection through that guard (on the
-    speed-scheduled response of the same iteration), below the one without a guard; the
-    asymptotic growth is the same for both and above either."""
+    guard's limits the monitor's predicted growth is the projection through that guard, below the
+    one without a guard; the asymptotic growth is the same for both and above either."""
     y_d = reference()
     step = np.abs(np.diff(y_d, axis=0)).max(axis=0)
     limits = SafetyLimits(
@@ -109,15 +108,9 @@ def test_the_monitor_predicts_through_the_engines_guard() -> None:
     (with_guard, monitor, law, told, y), (without, *_) = results
     response = monitor.response
     assert response is not None
-    assert monitor.scheduled is not None  # the projection runs on the speed-scheduled response
+    assert monitor.scheduled is None  # off by default: the per-joint response
     expected = projected_growth(
-        law,
-        told,
-        y,
-        response,
-        guard=monitor.guard_for(y),
-        noise=response.noise_std,
-        plant=monitor.scheduled,
+        law, told, y, response, guard=monitor.guard_for(y), noise=response.noise_std
     )
     assert with_guard.per_joint == pytest.approx(tuple(expected), abs=1e-12)
     assert with_guard.predicted_growth is not None
@@ -126,3 +119,23 @@ def test_the_monitor_predicts_through_the_engines_guard() -> None:
     assert with_guard.asymptotic_growth == without.asymptotic_growth
     assert without.asymptotic_growth is not None
     assert without.asymptotic_growth > without.predicted_growth
+
+
+def test_the_monitor_can_project_on_the_speed_scheduled_response() -> None:
+    y_d = reference()
+    law = law_from_config("uchailc-paper", {}, 7)
+    assert isinstance(law, Uchailc)
+    monitor = StabilityMonitor(2e-3, seed=0, speed_scheduled=True)
+    state = law.initial_state(y_d, y_d)
+    dither = monitor.dither(law, state)
+    assert dither is not None
+    sent = np.asarray(state.u) + dither
+    data = SimpleNamespace(u_sent=sent, y=servo(sent, np.random.default_rng(0)))
+    told, y = monitor.learning_data(law, state, data, dither)  # type: ignore[arg-type]
+    stability = monitor.evaluate(law, law.update(told, y))
+    assert monitor.response is not None
+    assert monitor.scheduled is not None
+    expected = projected_growth(
+        law, told, y, monitor.response, noise=monitor.response.noise_std, plant=monitor.scheduled
+    )
+    assert stability.per_joint == pytest.approx(tuple(expected), abs=1e-12)

@@ -19,6 +19,12 @@ decay, the ridge ratio chosen by held-out error (4 interleaved folds of 30-sampl
 The schedule is a property of the outputs: :meth:`SpeedScheduledResponse.at` gives the response
 for another iteration's outputs, which is how the predictor's projection lets it follow the
 projected error (:func:`controller.laws.predictor.project_errors`).
+
+Measured (docs/laws.md, "What the per-joint model misses"): held out it fits the simulated arm
+better than the per-joint model on every joint of every recorded run, and the projection on it
+predicts those runs better, but its prediction moves with the dither's draw (A3 0.06-0.09 high
+on two other draws), so the daemon projects on the per-joint response unless told otherwise
+(:class:`controller.stability.StabilityMonitor` ``speed_scheduled``).
 """
 
 from __future__ import annotations
