@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import dataclasses
+import gc
 import logging
 import signal
 import sys
@@ -288,6 +289,12 @@ async def serve(args: argparse.Namespace, arm: Arm, model: RobotModel) -> int:
         loop.add_signal_handler(signum, stop.set)
     if args.exit_with_parent:
         await loop.connect_read_pipe(lambda: _Lifeline(stop), sys.stdin)
+    # Everything made so far (the model, Pinocchio's and Numba's objects, the compiled kernel's
+    # type registries: about 150 000) lives as long as the process. Frozen, a full collection
+    # no longer walks them: one took 45-55 ms, about once per 1800 servo samples (docs/speed.md,
+    # "Third round").
+    gc.collect()
+    gc.freeze()
     try:
         await server.start()
     except OSError as exc:
