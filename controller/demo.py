@@ -35,7 +35,7 @@ from typing import Any
 
 import yaml
 
-from controller import cli
+from controller import atomic, cli
 from controller.errors import ControllerError
 from controller.laws import LAWS, params_from_config, params_to_config
 from controller.resources import SIM_CONFIG
@@ -177,7 +177,7 @@ def write_summary(
         "stopped_reason": stopped_reason,
         "iterations": rows,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    atomic.write_bytes(out / "summary.json", json.dumps(summary, indent=2).encode())
     plot_convergence(rows, out / "convergence.png", title=f"{args.law}, {args.trajectory}")
     write_report(run, out)
     return rows

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from controller import atomic
 from controller.metrics import iteration_metrics
 from experiments.robot_runs import RunRecord
 
@@ -62,7 +63,8 @@ def _save(fig: Any, path: Path) -> Path:
     fig.set_dpi(DPI)
     fig.canvas.draw()
     image = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())).convert("RGB")
-    image.quantize(colors=256).save(path, optimize=True)
+    palette = image.quantize(colors=256)
+    atomic.write_with(path, lambda target: palette.save(target, "PNG", optimize=True))
     _pyplot().close(fig)
     return path
 

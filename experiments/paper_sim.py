@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from controller import atomic
 from controller.laws import Mfailc, MfailcParams, Uchailc, UchailcParams
 from controller.laws.state import LearningLaw
 
@@ -288,7 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "iterations": list(range(1, args.iterations + 1)),
             "laws": {name: {"median_max_abs_error": m.tolist()} for name, m in medians.items()},
         }
-        args.json.write_text(json.dumps(document, indent=1) + "\n")
+        atomic.write_bytes(args.json, (json.dumps(document, indent=1) + "\n").encode())
     if args.plot is not None:
         plot_figure(runs, floor, args.plot)
     return 0

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller import atomic
 from controller.config import load_config
 from controller.metrics import iteration_metrics
 from experiments.provenance import git_commit
@@ -240,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "finished": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
             "run_time_s": round(time.monotonic() - started, 1),
         }
-        run_file.write_text(json.dumps(run_info, indent=1) + "\n")
+        atomic.write_bytes(run_file, (json.dumps(run_info, indent=1) + "\n").encode())
     run_time = run_info.get("run_time_s")
     # --render-only renders the records there are (a variant may have run fewer seeds)
     records = [
@@ -277,16 +278,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         "run_cpu_s": round(sum(r.wall_time_s for r in records), 1),
     }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "tables.md").write_text(
+    tables_md = (
         comparison_markdown(summaries, variants)
         + "\n"
         + parameters_markdown(parameters)
         + "\n"
         + markdown(summaries, variants, parameters, seeds, rate_floor, PATIENT)
     )
+    atomic.write_bytes(args.out / "tables.md", tables_md.encode())
     doc = document(records, summaries, variants, settings, rate_floor)
-    (args.out / "tables.json").write_text(to_json(doc))
-    print((args.out / "tables.md").read_text())
+    atomic.write_bytes(args.out / "tables.json", to_json(doc).encode())
+    print(tables_md)
     if not args.no_figures:
         from experiments.figures import draw_all
 

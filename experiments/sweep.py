@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from controller import atomic
 from controller.config import load_config
 from controller.laws import LAWS
 from experiments.engines import ENGINES, run_all
@@ -182,15 +183,18 @@ def write_table(table: Sequence[Mapping[str, Any]], columns: Sequence[str], path
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        pq.write_table(
-            pa.table({column: [row.get(column) for row in table] for column in columns}), path
-        )
+        arrow = pa.table({column: [row.get(column) for row in table] for column in columns})
+        atomic.write_with(path, lambda target: pq.write_table(arrow, target))
         return
-    with path.open("w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(columns))
-        writer.writeheader()
-        for row in table:
-            writer.writerow({column: row.get(column) for column in columns})
+
+    def write_csv(target: Path) -> None:
+        with target.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(columns))
+            writer.writeheader()
+            for row in table:
+                writer.writerow({column: row.get(column) for column in columns})
+
+    atomic.write_with(path, write_csv)
 
 
 def summary(table: Sequence[Mapping[str, Any]]) -> str:

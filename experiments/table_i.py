@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from controller import atomic
 from controller.config import load_config
 from experiments.engines import run_all
 from experiments.paper_gain import (
@@ -447,7 +448,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     doc = table_i(records, variant, rate_floor, settings)
     print(render(doc))
     if args.json is not None:
-        args.json.write_text(json.dumps(doc, indent=1) + "\n")
+        atomic.write_bytes(args.json, (json.dumps(doc, indent=1) + "\n").encode())
         print(f"wrote {args.json}")
     print(f"reproduce: {command.strip()}")
     return 0
