@@ -37,7 +37,7 @@ import yaml
 
 from controller import atomic, cli
 from controller.errors import ControllerError
-from controller.laws import LAWS, params_from_config, params_to_config
+from controller.laws import LAWS, law_parameters
 from controller.resources import SIM_CONFIG
 from controller.simulator import SimulatorProcess, SimulatorStartError, start_simulator
 from controller.states import DaemonState
@@ -171,7 +171,7 @@ def write_summary(
     configured = (run.config().get("laws") or {}).get(args.law) or {}
     summary = {
         "law": args.law,
-        "params": params_to_config(params_from_config(args.law, configured)),
+        "params": law_parameters(args.law, configured),
         "trajectory": args.trajectory,
         "run_id": run.run_id,
         "stopped_reason": stopped_reason,

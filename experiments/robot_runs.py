@@ -32,7 +32,6 @@ from __future__ import annotations
 import asyncio
 import json
 import time
-from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -44,7 +43,7 @@ import kstpy
 from controller import atomic
 from controller.config import Config, load_config
 from controller.engine import IterationAborted
-from controller.laws import params_from_config, params_to_config
+from controller.laws import law_parameters
 from controller.resources import SIM_CONFIG
 from controller.safety import SafetyViolation
 from controller.session import LearningSession
@@ -59,7 +58,6 @@ __all__ = [
     "SIM_CONFIG",
     "RunRecord",
     "RunSpec",
-    "law_parameters",
     "lockstep_config",
     "run",
 ]
@@ -162,8 +160,8 @@ class RunRecord:
         ``robot-run/3``).
     params : dict or None
         Every parameter the law ran with, by configuration key, defaults included: what the
-        daemon's ``summary.json`` reports as ``params`` (:func:`law_parameters`). None: not
-        recorded.
+        daemon's ``summary.json`` reports as ``params``
+        (:func:`controller.laws.law_parameters`). None: not recorded.
     """
 
     variant: str
@@ -262,18 +260,6 @@ class RunRecord:
                 law=law or None,
                 params=json.loads(params) if params else None,
             )
-
-
-def law_parameters(law: str, params: Mapping[str, Any]) -> dict[str, Any]:
-    """Every parameter of ``law`` that ``params`` sets or leaves at its default, by
-    configuration key: what the daemon's ``summary.json`` reports as the law's ``params``.
-
-    Raises
-    ------
-    ValueError
-        As :func:`controller.laws.params_from_config` (unknown key, value out of range).
-    """
-    return params_to_config(params_from_config(law, params))
 
 
 def lockstep_config(config: Config) -> Config:

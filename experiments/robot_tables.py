@@ -40,6 +40,7 @@ import numpy as np
 
 from controller import atomic
 from controller.config import load_config
+from controller.laws import law_parameters
 from controller.metrics import iteration_metrics
 from experiments.provenance import git_commit
 from experiments.rendering import (
@@ -50,7 +51,7 @@ from experiments.rendering import (
     recorded_parameters,
     to_json,
 )
-from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, law_parameters, run
+from experiments.robot_runs import SIM_CONFIG, RunRecord, RunSpec, run
 from experiments.statistics import Summaries, summarise, worst_floors
 from experiments.variants import (
     REPLAY_VARIANT,

@@ -42,6 +42,7 @@ __all__ = [
     "LAW_NAMES",
     "LawSpec",
     "law_from_config",
+    "law_parameters",
     "law_spec",
     "params_from_config",
     "params_to_config",
@@ -141,6 +142,19 @@ def params_to_config(params: object) -> dict[str, Any]:
         for f in fields(params)
         for value in (getattr(params, f.name),)
     }
+
+
+def law_parameters(name: str, params: Mapping[str, Any]) -> dict[str, Any]:
+    """Every parameter of the law ``name`` that ``params`` sets or leaves at its default, by
+    configuration key: the law's parameters as run (``summary.json``'s ``params``, a run
+    record's ``params``).
+
+    Raises
+    ------
+    ValueError
+        As :func:`params_from_config` (unknown name or key, value out of range).
+    """
+    return params_to_config(params_from_config(name, params))
 
 
 def law_from_config(name: str, params: Mapping[str, Any], n_joints: int) -> LearningLaw:
