@@ -35,9 +35,9 @@ from typing import Any
 
 import yaml
 
-from controller import cli
+from controller import atomic, cli
 from controller.errors import ControllerError
-from controller.laws import LAWS, params_from_config, params_to_config
+from controller.laws import LAWS, law_parameters
 from controller.resources import SIM_CONFIG
 from controller.simulator import SimulatorProcess, SimulatorStartError, start_simulator
 from controller.states import DaemonState
@@ -171,13 +171,13 @@ def write_summary(
     configured = (run.config().get("laws") or {}).get(args.law) or {}
     summary = {
         "law": args.law,
-        "params": params_to_config(params_from_config(args.law, configured)),
+        "params": law_parameters(args.law, configured),
         "trajectory": args.trajectory,
         "run_id": run.run_id,
         "stopped_reason": stopped_reason,
         "iterations": rows,
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2), encoding="utf-8")
+    atomic.write_bytes(out / "summary.json", json.dumps(summary, indent=2).encode())
     plot_convergence(rows, out / "convergence.png", title=f"{args.law}, {args.trajectory}")
     write_report(run, out)
     return rows
