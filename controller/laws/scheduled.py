@@ -3,7 +3,8 @@
 The per-joint response of :mod:`controller.laws.identification` is the same everywhere along the
 trajectory and at every amplitude. On the simulated arm it is not: where a joint moves slowly a
 Coulomb friction's steep slope acts as a large damping on a small input change, where it moves
-fast it does not, and a growing error changes the speed (docs/laws.md, "The remaining miss").
+fast it does not, and a growing error changes the speed (docs/laws.md, "What the per-joint model
+misses").
 The speed-scheduled response adds that dependence, per joint j:
 
     Δy_j(t+1) = Σ_i (g_j[i] + s_j(t+1) f_j[i]) Δu_j(t-i),
