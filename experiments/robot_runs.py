@@ -148,8 +148,8 @@ class RunRecord:
     predicted_growth : ndarray, shape (K, 7)
         Per learning iteration k, the daemon's convergence prediction after its update
         (:attr:`controller.stability.Stability.per_joint`: the frozen law's projected growth of
-        the error per iteration over the next k + 11 .. k + 24, per joint; records made before
-        2026-12-18 01:00 UTC hold the asymptotic growth); NaN before the plant is identified.
+        the error per iteration over the next k + 11 .. k + 24, per joint; the records of
+        2026-12-17 hold the asymptotic growth); NaN before the plant is identified.
     identified_at : int or None
         The iteration the plant's response was identified from (None: not identified).
     iterations_planned : int
