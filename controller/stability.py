@@ -74,8 +74,9 @@ class Stability:
     Attributes
     ----------
     predicted_growth : float or None
-        The frozen law's asymptotic per-iteration growth of the error on its worst joint; None
-        until identified (or for a law the predictor does not know).
+        The frozen law's per-iteration growth of the error on its worst joint as a measurement
+        over the next iterations will see it (the projection through the guard, see the module
+        docstring); None until identified (or for a law the predictor does not know).
     worst_joint : int or None
         1-based joint number (A1..A7) of ``predicted_growth``.
     identified_at : int or None
@@ -129,12 +130,25 @@ class Stability:
         )
 
     def divergence(self, margin: float) -> str | None:
-        """The fault reason when the law is predicted to grow by more than 1 + ``margin``."""
-        if self.predicted_growth is None or self.worst_joint is None:
-            return None
-        if self.predicted_growth <= 1.0 + margin:
-            return None
-        return f"predicted divergence (growth {self.predicted_growth:.2f} on A{self.worst_joint})"
+        """The fault reason when either figure says the law grows by more than 1 + ``margin``.
+
+        The predicted growth (the projection) is what the next iterations will measure; the
+        asymptotic growth is what the law does once its growing mode dominates, which a window
+        that ends too early, or a guard that saturates the growing input, can hide from the
+        projection. A law that grows until the guard holds it is not a law to run on a patient,
+        so either figure above the bound stops the run: ``predicted divergence (growth 1.21 on
+        A5)``, or ``predicted divergence (asymptotic growth 1.32 on A3)`` where only the
+        asymptotic figure is above it.
+        """
+        bound = 1.0 + margin
+        projected, worst = self.predicted_growth, self.worst_joint
+        if projected is not None and worst is not None and projected > bound:
+            return f"predicted divergence (growth {projected:.2f} on A{worst})"
+        asymptotic = self.asymptotic_growth
+        if asymptotic is not None and self.asymptotic_per_joint and asymptotic > bound:
+            joint = int(np.argmax(self.asymptotic_per_joint)) + 1
+            return f"predicted divergence (asymptotic growth {asymptotic:.2f} on A{joint})"
+        return None
 
 
 class StabilityMonitor:

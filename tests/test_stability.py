@@ -23,6 +23,31 @@ def test_divergence_names_the_growth_and_the_joint_only_above_the_margin() -> No
     assert Stability().divergence(0.0) is None
 
 
+def test_divergence_stops_on_an_asymptotic_growth_that_the_projection_does_not_see() -> None:
+    # a growing input held by the guard: the projection reads bounded, the map itself grows
+    held = Stability(
+        predicted_growth=1.02,
+        worst_joint=2,
+        identified_at=1,
+        per_joint=(1.0, 1.02, 1.01),
+        asymptotic_growth=1.318,
+        asymptotic_per_joint=(1.0, 1.1, 1.318),
+    )
+    assert held.divergence(0.05) == "predicted divergence (asymptotic growth 1.32 on A3)"
+    assert held.divergence(0.35) is None
+    # where both are above the bound, the projection's figure is the one named
+    both = replace(held, predicted_growth=1.2149, worst_joint=2)
+    assert both.divergence(0.05) == "predicted divergence (growth 1.21 on A2)"
+    # a converging law: neither figure above the bound
+    converging = replace(
+        held,
+        predicted_growth=1.004,
+        asymptotic_growth=0.999,
+        asymptotic_per_joint=(0.99, 0.999, 0.98),
+    )
+    assert converging.divergence(0.05) is None
+
+
 def test_stability_comes_back_from_its_dict() -> None:
     stability = Stability(1.1, 3, 1, (0.9, 1.0, 1.1))
     assert Stability.from_dict(stability.to_dict()) == stability
