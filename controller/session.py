@@ -33,6 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from controller.config import N_JOINTS, Config
 from controller.engine import IterationData, IterationEngine, TickCallback
 from controller.laws import LawState, LearningLaw, law_from_config
+from controller.laws.banded import single_blas_thread
 from controller.metrics import IterationMetrics, iteration_metrics
 from controller.movement_metrics import MovementMetrics, measure_movement
 from controller.robot import Robot
@@ -187,7 +188,8 @@ class LearningSession:
     def update(self, state: LawState, data: IterationData) -> LawState:
         """The law's update from one iteration: it learns from the input that reached the wire
         (``data.u_sent``, which the guard may have saturated), not from ``state.u``."""
-        return self.law.update(state.with_input(data.u_sent), data.y)
+        with single_blas_thread():
+            return self.law.update(state.with_input(data.u_sent), data.y)
 
     def _learn(
         self,
@@ -196,10 +198,15 @@ class LearningSession:
         data: IterationData,
         dither: NDArray[np.float64] | None,
     ) -> tuple[LawState, Stability]:
-        """The law's update through the monitor's identification, and the new prediction."""
-        told, y = monitor.learning_data(self.law, state, data, dither)
-        next_state = self.law.update(told, y)
-        return next_state, monitor.evaluate(self.law, next_state)
+        """The law's update through the monitor's identification, and the new prediction.
+
+        On one BLAS thread, as the laws' own band solvers run: the matrices are a few hundred
+        columns wide, and threads only contend with the daemon and the other jobs on the PC.
+        """
+        with single_blas_thread():
+            told, y = monitor.learning_data(self.law, state, data, dither)
+            next_state = self.law.update(told, y)
+            return next_state, monitor.evaluate(self.law, next_state)
 
     async def step(
         self,
