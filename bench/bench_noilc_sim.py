@@ -17,7 +17,9 @@ Printed per task and seed: the worst joint's max tracking error rate r of eq. (4
 joint has r <= 0.01; then the median over seeds. Growth, per seed: the daemon's predicted growth
 as the run recorded it after each update (``RunRecord.predicted_growth``, worst joint; the
 session's identification of iteration 1 and :func:`controller.laws.noilc.predicted_growth`), and
-the measured growth: exp of the slope of log RMS error per joint over iterations 3..K.
+the measured growth: exp of the slope of log RMS error per joint over iterations 3..K, and over
+iterations 8..K (the later growth, with at least 12 iterations), with the RMS second difference
+of each joint's input (mrad) at k = 5, 10, 15 and K (high-band content growing in the input).
 
 The floor (``--replay R``): after the learning iterations the last input is replayed R times
 without learning. What of the replays' error is fresh in every iteration, their spread about their
@@ -74,10 +76,21 @@ def worst_rates(record: RunRecord) -> list[float]:
     return [float(iteration_metrics(y[1:], record.y_d[1:]).max_error_rate.max()) for y in record.y]
 
 
-def measured_growths(record: RunRecord) -> np.ndarray:
-    """Measured growth per joint: exp of the slope of log RMS error (t >= 1) over k = 3..K."""
+def measured_growths(record: RunRecord, first: int = 3) -> np.ndarray:
+    """Measured growth per joint: exp of the slope of log RMS error (t >= 1) over k = first..K."""
     rms = np.sqrt(np.mean((record.y_d - record.y)[:, 1:] ** 2, axis=1))
-    return measured_growth(rms, 2, rms.shape[0] - 1)
+    return measured_growth(rms, first - 1, rms.shape[0] - 1)
+
+
+LATE_GROWTH_FROM = 8
+"""First iteration of the later growth (printed with at least 12 iterations)."""
+
+
+def input_roughness(record: RunRecord) -> str:
+    """RMS second difference of each joint's input (mrad) at k = 5, 10, 15 and K, as text."""
+    rough = np.sqrt(np.mean(np.diff(record.u, 2, axis=1) ** 2, axis=1)) * 1e3  # (K, n)
+    picks = sorted({k for k in (5, 10, 15, rough.shape[0]) if k <= rough.shape[0]})
+    return "; ".join(f"k = {k}: " + " ".join(f"{v:.2f}" for v in rough[k - 1]) for k in picks)
 
 
 def predicted(record: RunRecord) -> str:
@@ -145,6 +158,13 @@ def main() -> None:
                 f"  measured growth k = 3..{record.completed} per joint: "
                 + " ".join(f"{g:.2f}" for g in measured)
             )
+            if record.completed >= LATE_GROWTH_FROM + 4:
+                late = measured_growths(record, LATE_GROWTH_FROM)
+                print(
+                    f"  measured growth k = {LATE_GROWTH_FROM}..{record.completed} per joint: "
+                    + " ".join(f"{g:.3f}" for g in late)
+                )
+                print(f"  input RMS second difference per joint (mrad): {input_roughness(record)}")
             if len(record.replay_y) >= 2:
                 floors.append(floor_rates(record))
                 print("  floor r per joint: " + " ".join(f"{f:.4f}" for f in floors[-1]))

@@ -34,6 +34,7 @@ from controller.laws.noilc import (
     _band_normal,
     _band_transpose_apply,
     _lifted_band,
+    _lowpass_taps,
     predicted_growth,
 )
 from controller.laws.predictor import measured_growth
@@ -510,3 +511,62 @@ def test_on_a_friction_like_plant_the_scheduled_model_learns_faster_than_one_fir
     # about that average the prediction stays at 1 (docs/laws.md, "The scheduled model")
     assert growth["scheduled"] < 1.01
     assert growth["keep"] < 1.01
+
+
+def test_lowpass_taps_keep_the_low_band_and_remove_the_high_band() -> None:
+    n_taps = TAPS + 1
+    low_part = servo_fir(n_taps, bandwidth_hz=1.0)
+    lag = np.arange(n_taps)
+    high_part = 0.05 * np.cos(0.8 * np.pi * lag) * np.exp(-lag / 6.0)
+    high_part[0] = 0.0
+    out = _lowpass_taps(np.column_stack([low_part + high_part]), 0.2, 2)[:, 0]
+    omega = np.linspace(0.0, np.pi, 200)
+    phases = np.exp(-1j * np.outer(omega, lag))
+    before, after, smooth = (np.abs(phases @ x) for x in (low_part + high_part, out, low_part))
+    assert out[0] == 0.0
+    # below 0.05 of Nyquist the FIR is what it was (1 - |B|^2 is 4e-5 there); of the
+    # 0.8-of-Nyquist part 0.08 is left (the FIR's ends, cut at lags 0 and b, leak 0.01 there)
+    low, high = omega <= 0.05 * np.pi, omega >= 0.6 * np.pi
+    assert np.abs(after - before)[low].max() < 0.01 * before[low].max()
+    assert before[high].max() > 0.1
+    assert after[high].max() < 0.1 * before[high].max()
+    assert after[high].max() < smooth[high].max() + 0.011
+
+
+def test_the_schedule_acts_in_the_low_band_only() -> None:
+    # On the friction-like plant the law's model after iteration 2, with and without the
+    # schedule's cut-off: above it the model varies with the schedule a third as much, below it
+    # it is close to the whole-band scheduled model at the schedule's ends
+    # (docs/laws.md, "noilc", "The scheduled part's band").
+    h = plant_firs()
+    slow = np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.0)] * N)
+    f = slow - np.column_stack([servo_fir(TAPS + 1)] * N)
+    y_d = reference()
+    noise = np.random.default_rng(2).standard_normal((2, T, N)) * 1e-4
+    models = {}
+    for cutoff in (None, 0.2):
+        law = Noilc(replace(FAST, schedule_cutoff=cutoff), N)
+        state = law.initial_state(y_d, y_d)
+        for k in range(2):
+            y = run_varying_plant(h, f, np.asarray(state.u), y_d) + noise[k]
+            state = law.update(state, y)
+        models[cutoff] = (law.model(state), *law.scheduled_model(state))
+    omega = np.linspace(0.0, np.pi, 256)
+    phases = np.exp(-1j * np.outer(omega, np.arange(TAPS + 1)))
+    low, high = omega <= 0.05 * np.pi, omega >= 0.5 * np.pi
+    (h_all, f_all, s_all), (h_cut, f_cut, s_cut) = models[None], models[0.2]
+    assert np.array_equal(s_all, s_cut)
+    assert np.abs(phases @ f_all)[high].max() > 0.02  # the whole-band fit's f has a high band
+    # a third of it is left (0.083 against 0.25: the ends of the FIRs, _lowpass_taps)
+    assert np.abs(phases @ f_cut)[high].max() < 0.4 * np.abs(phases @ f_all)[high].max()
+    for level in (0.0, 1.0):
+        whole = phases @ (h_all + level * f_all)
+        cut = phases @ (h_cut + level * f_cut)
+        # within 0.12 of the low band's peak (s = 0: 0.070 of 1.24, s = 1: 0.105 of 0.94; the
+        # FIRs' ends again: f is cut at lag b, where the 1 Hz servo has not settled)
+        assert np.abs(cut - whole)[low].max() < 0.12 * np.abs(whole[low]).max()
+
+
+def test_schedule_cutoff_is_checked() -> None:
+    with pytest.raises(ValueError, match="schedule_cutoff"):
+        NoilcParams(schedule_cutoff=1.5)

@@ -104,12 +104,19 @@ def normal_band(h: FloatArray, n_samples: int, q: float, r: float, smoothing: fl
         partial = np.cumsum(taps[: n_taps - m] * taps[m:])
         ab[b - m] = q * partial[np.minimum(room, n_taps - 1 - m)]
         ab[b - m, :m] = 0.0
+    add_weights(ab, r, smoothing)
+    return ab
+
+
+def add_weights(ab: FloatArray, r: float, smoothing: float) -> None:
+    """Add r I + smoothing DᵀD (D the (T - 1, T) first difference) to the upper band ``ab``
+    (b + 1, T), b >= 1, in place."""
+    b = ab.shape[0] - 1
     ab[b] += r
     if smoothing > 0.0:
         ab[b, 1:-1] += 2.0 * smoothing
         ab[b, [0, -1]] += smoothing
         ab[b - 1, 1:] -= smoothing
-    return ab
 
 
 def band_matvec(ab: FloatArray, x: FloatArray) -> FloatArray:

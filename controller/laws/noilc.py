@@ -76,6 +76,7 @@ from numpy.typing import ArrayLike, NDArray
 from controller.laws.alignment import advance, checked_signal
 from controller.laws.banded import (
     BandCholesky,
+    add_weights,
     lifted_apply,
     lifted_transpose_apply,
     normal_band,
@@ -222,6 +223,13 @@ class NoilcParams:
         s = 1 / (1 + (v / schedule_speed)²) of the scheduled model; the default is 0.08 rad/s
         at 30 Hz (0.04 and 0.08 rad/s predicted the simulator's next Δy alike, 0.08 was faster
         on the drinking task, docs/laws.md).
+    schedule_cutoff : the band (fraction of Nyquist, in (0, 1)) the schedule acts in, or None
+        for the whole band. Above it the scheduled part f is moved into h at the schedule's mean
+        level s̄ (h + s̄ (f - f_low), f_low = f through the Q-filter's zero-phase low-pass at this
+        cut-off, :func:`_lowpass_taps`): the friction changes the response below about 1.5 Hz,
+        and f's high band, fitted only where s is large (the reversals), made A6's input and
+        error grow on the drinking task (1.027-1.060 per iteration over k = 8-20; with 0.2:
+        <= 1.018 on 7 seeds and a lower k = 3, docs/laws.md, "The scheduled part's band").
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
         MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
         the band where a re-identified model's phase can be wrong and the input then grows
@@ -245,6 +253,7 @@ class NoilcParams:
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
     schedule_speed: float = SCHEDULE_SPEED
+    schedule_cutoff: float | None = 0.2
     filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
@@ -264,6 +273,8 @@ class NoilcParams:
         _check_choice("first_update", self.first_update, ("identify", "p-type"))
         _check_choice("second_model", self.second_model, ("highpass", "keep", "refit", "scheduled"))
         _check_positive("schedule_speed", self.schedule_speed)
+        if self.schedule_cutoff is not None:
+            _check_interval("schedule_cutoff", self.schedule_cutoff, 0.0, 1.0, high_closed=False)
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
@@ -504,6 +515,11 @@ class Noilc:
             h[0, columns], f[0, columns] = 0.0, 0.0
             h[1:, columns], f[1:, columns] = fit.markov[:, take], fit.scheduled[:, take]
             schedule[:, columns] = friction_schedule(y_k, p.schedule_speed)[:, columns]
+            if p.schedule_cutoff is not None:
+                level = np.mean(schedule[:, columns], axis=0)
+                low = _lowpass_taps(f[:, columns], p.schedule_cutoff, p.filter_order)
+                h[:, columns] += level * (f[:, columns] - low)
+                f[:, columns] = low
             if state.k > 2:
                 self.reidentified.extend((state.k, int(j)) for j in changed)
         rest_du, rest_dy = np.asarray(state.u) - y_k[0], y_k - y_k[0]
@@ -720,6 +736,21 @@ class Noilc:
         return factor
 
 
+def _lowpass_taps(f: FloatArray, cutoff: float, order: int) -> FloatArray:
+    """The FIRs ``f`` (b + 1, n) (f[0] = 0) through the zero-phase low-pass of
+    :mod:`controller.laws.filters` at ``cutoff`` (fraction of Nyquist), applied in frequency over
+    the lags: F_low(ω) = |B(ω)|² F(ω), the part at negative lags and past b left out."""
+    n_taps = f.shape[0]
+    size = 8 * n_taps
+    omega: FloatArray = np.asarray(2.0 * np.pi * np.fft.rfftfreq(size), dtype=np.float64)
+    lowpass = update_filter(cutoff, order)
+    assert lowpass is not None
+    spectrum = np.fft.rfft(f, n=size, axis=0) * lowpass.gain(omega)[:, None]
+    low: FloatArray = np.fft.irfft(spectrum, n=size, axis=0)[:n_taps]
+    low[0] = 0.0
+    return low
+
+
 def _lifted_band(h: FloatArray, f: FloatArray, schedule: FloatArray) -> FloatArray:
     """The band of one joint's time-varying lifted model, gb[l, c] = G[c + l, c].
 
@@ -764,11 +795,7 @@ def _band_normal(band: FloatArray, q: float, r: float, smoothing: float) -> Floa
         for lag in range(band.shape[0] - m):
             total += band[lag + m, : n_samples - m] * band[lag, m:]
         ab[b - m, m:] = q * total
-    ab[b] += r
-    if smoothing > 0.0:
-        ab[b, 1:-1] += 2.0 * smoothing
-        ab[b, [0, -1]] += smoothing
-        ab[b - 1, 1:] -= smoothing
+    add_weights(ab, r, smoothing)
     return ab
 
 
