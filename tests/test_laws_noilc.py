@@ -519,13 +519,13 @@ def test_lowpass_taps_keep_the_low_band_and_remove_the_high_band() -> None:
     lag = np.arange(n_taps)
     high_part = 0.05 * np.cos(0.8 * np.pi * lag) * np.exp(-lag / 6.0)
     high_part[0] = 0.0
-    out = _lowpass_taps(np.column_stack([low_part + high_part]), 0.2, 2)[:, 0]
+    out = _lowpass_taps(np.column_stack([low_part + high_part]), 0.3, 2)[:, 0]
     omega = np.linspace(0.0, np.pi, 200)
     phases = np.exp(-1j * np.outer(omega, lag))
     before, after, smooth = (np.abs(phases @ x) for x in (low_part + high_part, out, low_part))
     assert out[0] == 0.0
-    # below 0.05 of Nyquist the FIR is what it was (1 - |B|^2 is 4e-5 there); of the
-    # 0.8-of-Nyquist part 0.08 is left (the FIR's ends, cut at lags 0 and b, leak 0.01 there)
+    # below 0.05 of Nyquist the FIR is what it was (1 - |B|^2 is under 1e-5 there); of the
+    # 0.8-of-Nyquist part under a tenth is left (the FIR's ends, cut at lags 0 and b, leak)
     low, high = omega <= 0.05 * np.pi, omega >= 0.6 * np.pi
     assert np.abs(after - before)[low].max() < 0.01 * before[low].max()
     assert before[high].max() > 0.1
@@ -538,13 +538,15 @@ def test_the_schedule_acts_in_the_low_band_only() -> None:
     # schedule's cut-off: above it the model varies with the schedule a third as much, below it
     # it is close to the whole-band scheduled model at the schedule's ends
     # (docs/laws.md, "noilc", "The scheduled part's band").
-    h = plant_firs()
-    slow = np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.0)] * N)
-    f = slow - np.column_stack([servo_fir(TAPS + 1)] * N)
+    # (a 1.5 Hz servo where the joint stands or reverses, 3 Hz elsewhere: both settle within
+    # the law's 30 taps)
+    fast = servo_fir(TAPS + 1, bandwidth_hz=3.0)
+    h = np.column_stack([(0.8 + 0.1 * j) * fast for j in range(N)])
+    f = np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.5) - fast] * N)
     y_d = reference()
     noise = np.random.default_rng(2).standard_normal((2, T, N)) * 1e-4
     models = {}
-    for cutoff in (None, 0.2):
+    for cutoff in (None, 0.3):
         law = Noilc(replace(FAST, schedule_cutoff=cutoff), N)
         state = law.initial_state(y_d, y_d)
         for k in range(2):
@@ -553,17 +555,18 @@ def test_the_schedule_acts_in_the_low_band_only() -> None:
         models[cutoff] = (law.model(state), *law.scheduled_model(state))
     omega = np.linspace(0.0, np.pi, 256)
     phases = np.exp(-1j * np.outer(omega, np.arange(TAPS + 1)))
-    low, high = omega <= 0.05 * np.pi, omega >= 0.5 * np.pi
-    (h_all, f_all, s_all), (h_cut, f_cut, s_cut) = models[None], models[0.2]
+    low, high = omega <= 0.05 * np.pi, omega >= 0.6 * np.pi
+    (h_all, f_all, s_all), (h_cut, f_cut, s_cut) = models[None], models[0.3]
     assert np.array_equal(s_all, s_cut)
     assert np.abs(phases @ f_all)[high].max() > 0.02  # the whole-band fit's f has a high band
-    # a third of it is left (0.083 against 0.25: the ends of the FIRs, _lowpass_taps)
-    assert np.abs(phases @ f_cut)[high].max() < 0.4 * np.abs(phases @ f_all)[high].max()
+    # half of it is left (0.49: f is cut at lag 1, where the smoothed FIR spreads to lag <= 0,
+    # _lowpass_taps)
+    assert np.abs(phases @ f_cut)[high].max() < 0.6 * np.abs(phases @ f_all)[high].max()
     for level in (0.0, 1.0):
         whole = phases @ (h_all + level * f_all)
         cut = phases @ (h_cut + level * f_cut)
-        # within 0.12 of the low band's peak (s = 0: 0.070 of 1.24, s = 1: 0.105 of 0.94; the
-        # FIRs' ends again: f is cut at lag b, where the 1 Hz servo has not settled)
+        # within 0.12 of the low band's peak (the FIRs' ends again: what the smoothing spreads to
+        # lags <= 0 is left out)
         assert np.abs(cut - whole)[low].max() < 0.12 * np.abs(whole[low]).max()
 
 

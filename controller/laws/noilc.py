@@ -37,7 +37,9 @@ Around the step:
   :func:`~controller.laws.identification.identify_scheduled`). A smooth Coulomb friction makes
   the response to a small input change slower where the joint moves slowly than where it moves
   fast, which one FIR per joint cannot follow (docs/laws.md, "noilc", "The scheduled model").
-  The update uses the schedule of iteration 2's path. G is lower-triangular with the band of h,
+  The update uses the schedule of iteration 2's path. The schedule acts below
+  ``schedule_cutoff`` only: above it f is moved into h at the schedule's mean level. G is
+  lower-triangular with the band of h,
   so GᵀG is a band again and the banded Cholesky is unchanged. On an iteration too short for
   the 2 n_taps parameters and the drift terms it falls back to "keep". "keep": iteration 1's
   model stays; "highpass" identifies iteration 1 again above the high-pass (after a whole-band
@@ -224,12 +226,14 @@ class NoilcParams:
         at 30 Hz (0.04 and 0.08 rad/s predicted the simulator's next Δy alike, 0.08 was faster
         on the drinking task, docs/laws.md).
     schedule_cutoff : the band (fraction of Nyquist, in (0, 1)) the schedule acts in, or None
-        for the whole band. Above it the scheduled part f is moved into h at the schedule's mean
-        level s̄ (h + s̄ (f - f_low), f_low = f through the Q-filter's zero-phase low-pass at this
-        cut-off, :func:`_lowpass_taps`): the friction changes the response below about 1.5 Hz,
-        and f's high band, fitted only where s is large (the reversals), made A6's input and
-        error grow on the drinking task (1.027-1.060 per iteration over k = 8-20; with 0.2:
-        <= 1.018 on 7 seeds and a lower k = 3, docs/laws.md, "The scheduled part's band").
+        for the whole band. The scheduled part f is split at it: f_low, f through the zero-phase
+        low-pass of the Q-filter's order at this cut-off (:func:`_lowpass_taps`), stays
+        scheduled, and the rest goes into h at the schedule's mean level s̄ (h + s̄ (f - f_low)).
+        The friction changes the response below about 1.5 Hz; f's high band, fitted where s is
+        large (the reversals), made A6's input and error grow on the drinking task (1.027-1.060
+        per iteration over k = 8-20). With the default 0.3 (4.5 Hz, the Q-filter's cut-off):
+        every joint <= 1.018 on 7 seeds, and k = 3 lower (docs/laws.md, "noilc", "The
+        scheduled part's band").
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
         MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
         the band where a re-identified model's phase can be wrong and the input then grows
@@ -253,7 +257,7 @@ class NoilcParams:
     reidentify_error: float = 0.5
     reidentify_floor: float = 2e-4
     schedule_speed: float = SCHEDULE_SPEED
-    schedule_cutoff: float | None = 0.2
+    schedule_cutoff: float | None = 0.3
     filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
