@@ -26,7 +26,12 @@ from controller.laws.banded import (
     lifted_transpose_apply,
     normal_band,
 )
-from controller.laws.identification import ImpulseResponse, friction_schedule, identify_iteration
+from controller.laws.identification import (
+    ImpulseResponse,
+    friction_schedule,
+    friction_signal,
+    identify_iteration,
+)
 from controller.laws.noilc import (
     Noilc,
     NoilcParams,
@@ -312,6 +317,7 @@ def test_saved_state_resumes_with_its_model_bit_for_bit() -> None:
         ("first_update", "model"),
         ("second_model", "pair"),
         ("first_highpass", 1.0),
+        ("first_friction", 0.0),
     ],
 )
 def test_bad_parameter_names_the_field(field: str, value: object) -> None:
@@ -573,3 +579,51 @@ def test_the_schedule_acts_in_the_low_band_only() -> None:
 def test_schedule_cutoff_is_checked() -> None:
     with pytest.raises(ValueError, match="schedule_cutoff"):
         NoilcParams(schedule_cutoff=1.5)
+
+
+FRICTION_SPEED = 0.002
+"""Speed scale (rad/sample) of the Coulomb-like torque of :func:`run_friction_plant`."""
+
+
+def run_friction_plant(h: FloatArray, c: FloatArray, u: FloatArray, y_d: FloatArray) -> FloatArray:
+    """y = y_d(0) + G (u - y_d(0)) + C z(y), z = tanh(v / FRICTION_SPEED) of the path's own
+    speed v (a smooth Coulomb torque through its FIR c; a fixed point by repeated substitution)."""
+    x = u - y_d[0]
+    y = y_d[0] + lifted_apply(h, x)
+    for _ in range(PLANT_PASSES + 2):
+        y = y_d[0] + lifted_apply(h, x) + lifted_apply(c, friction_signal(y, FRICTION_SPEED))
+    return y
+
+
+def test_first_friction_corrects_the_first_step_for_the_frictions_change() -> None:
+    # The first step is made on e_1 less what the friction's change from y_1's path to y_d's
+    # does by itself (docs/laws.md, "noilc", "The first step's friction change"); the state
+    # keeps iteration 1's high-passed FIR, so the next updates and the prediction are unchanged.
+    h = plant_firs()
+    c = -0.01 * np.column_stack([servo_fir(TAPS + 1, bandwidth_hz=1.0)] * N)
+    y_d = reference()
+    worst: dict[float | None, list[float]] = {}
+    first_models: dict[float | None, FloatArray] = {}
+    growth: dict[float | None, list[float]] = {}
+    for first_friction in (None, FRICTION_SPEED):
+        law = Noilc(replace(FAST, first_friction=first_friction), N)
+        state = law.initial_state(y_d, y_d)
+        worst[first_friction], states, ys = [], [state], []
+        for _ in range(4):
+            y = run_friction_plant(h, c, np.asarray(state.u), y_d)
+            worst[first_friction].append(worst_error(y, y_d))
+            ys.append(y)
+            state = law.update(state, y)
+            states.append(state)
+        first_models[first_friction] = law.model(states[1])
+        session_plant = identify_iteration(states[0].u, ys[0], n_taps=TAPS)
+        growth[first_friction] = [
+            float(predicted_growth(law, s, session_plant)[0].max()) for s in states[1:]
+        ]
+    plain, corrected = worst[None], worst[FRICTION_SPEED]
+    assert corrected[0] == plain[0]  # the same iteration 1
+    assert corrected[1] < 0.5 * plain[1]  # k = 2: 1.45 against 3.47 mrad
+    assert corrected[2] < 0.2 * plain[2]  # k = 3: 0.10 against 1.49 mrad
+    assert corrected[3] < 0.2 * plain[3]  # k = 4: 0.03 against 0.72 mrad
+    assert np.array_equal(first_models[FRICTION_SPEED], first_models[None])
+    assert max(growth[None] + growth[FRICTION_SPEED]) < 1.01

@@ -555,3 +555,74 @@ def identify_scheduled(
         markov[:, j], scheduled[:, j] = g[:n_taps], g[n_taps:]
         residual[j] = np.linalg.norm(y - x @ g) / max(float(np.linalg.norm(y)), 1e-300)
     return ScheduledResponse(markov, scheduled, residual, plain.excitation)
+
+
+def friction_signal(y: ArrayLike, speed: float) -> FloatArray:
+    """The shape of a smooth Coulomb friction torque along a path: tanh(v(t) / speed), (T, n).
+
+    v(t) is each joint's measured speed (rad/sample), the central difference of ``y``
+    low-passed at :data:`SCHEDULE_SMOOTHING` (zero phase), as in :func:`friction_schedule`.
+
+    Parameters
+    ----------
+    y : array_like, shape (T, n), rad, the outputs (or desired outputs) of one iteration, T >= 2.
+    speed : float, > 0, rad/sample.
+    """
+    outputs = np.asarray(y, dtype=np.float64)
+    if outputs.ndim != 2 or outputs.shape[0] < 2 or not np.isfinite(outputs).all():
+        raise IdentificationError(
+            f"y: expected finite values of shape (T >= 2, n), got {outputs.shape}"
+        )
+    if not speed > 0.0:
+        raise IdentificationError(f"speed: expected a value > 0, got {speed!r}")
+    velocity = np.gradient(outputs, axis=0)
+    sos = signal.butter(2, SCHEDULE_SMOOTHING, output="sos")
+    if outputs.shape[0] > 3 * (2 * sos.shape[0] + 1):
+        velocity = signal.sosfiltfilt(sos, velocity, axis=0)
+    shape: FloatArray = np.tanh(velocity / speed)
+    return shape
+
+
+def identify_with_friction(
+    du: ArrayLike, dy: ArrayLike, friction: ArrayLike, n_taps: int = DEFAULT_TAPS
+) -> tuple[FloatArray, FloatArray]:
+    """Each joint's response to its input and to a friction-shaped second input, together.
+
+    Δy(t+1) = Σ_i g[i] Δu(t-i) + Σ_i c[i] z(t-i) + a constant, over the whole band, by the
+    TC-regularised least squares of :func:`identify_response` (one TC prior per FIR, the same λ
+    and scale): z is e.g. :func:`friction_signal` of the iteration's path, so that c is the
+    response to the friction torque's shape and the output change a later change of the path's
+    friction makes by itself can be predicted.
+
+    Parameters
+    ----------
+    du, dy : array_like, shape (T, n), rad: one iteration against the posture it starts at.
+    friction : array_like, shape (T, n), the friction shape z at each input sample.
+    n_taps : Markov parameters of each FIR.
+
+    Returns
+    -------
+    (g, c) : ndarrays of shape (n_taps, n), rad/rad and rad per unit of z.
+
+    Raises
+    ------
+    IdentificationError
+        As :func:`identify_response`, and if ``friction`` has another shape or is not finite.
+    """
+    identify_response(du, dy, n_taps, 1)  # checks the arguments
+    inputs = np.asarray(du, dtype=np.float64)
+    outputs = np.asarray(dy, dtype=np.float64)
+    shapes = np.asarray(friction, dtype=np.float64)
+    if shapes.shape != inputs.shape or not np.isfinite(shapes).all():
+        raise IdentificationError(
+            f"friction: expected finite values of shape {inputs.shape}, got {shapes.shape}"
+        )
+    constant = np.full((inputs.shape[0] - 1, 1), 1.0 / np.sqrt(inputs.shape[0] - 1))
+    markov, response = (np.zeros((n_taps, inputs.shape[1])) for _ in range(2))
+    for j in range(inputs.shape[1]):
+        x = np.hstack((_lagged(inputs[:-1, j], n_taps), _lagged(shapes[:-1, j], n_taps)))
+        x = x - constant @ (constant.T @ x)
+        y = outputs[1:, j] - constant[:, 0] * float(constant[:, 0] @ outputs[1:, j])
+        g, _ = _tc_fit(x, y, blocks=2)
+        markov[:, j], response[:, j] = g[:n_taps], g[n_taps:]
+    return markov, response

@@ -29,6 +29,9 @@ Around the step:
   By default the fit is made above the dither's high-pass (``first_highpass``), the band that
   predicts the later, smaller steps best; the trajectory's own response, below it, enters with a
   small weight.
+  With ``first_friction`` the first step alone is made on a whole-band FIR fitted with the
+  friction's shape as a second input, and on e_1 less what the friction's change from y_1's path
+  to y_d's does by itself; the state keeps the high-passed FIR.
 * **After iteration 2** (``second_model``, default "scheduled") each joint's model becomes the
   time-varying FIR G[t, c] = h[t - c] + s(t) f[t - c]: s(t) in (0, 1] is the friction schedule
   of the measured path (:func:`~controller.laws.identification.friction_schedule`, 1 where the
@@ -94,8 +97,10 @@ from controller.laws.identification import (
     ImpulseResponse,
     binary_dither,
     friction_schedule,
+    friction_signal,
     identify_response,
     identify_scheduled,
+    identify_with_friction,
 )
 from controller.laws.parameters import (
     JointValue,
@@ -234,6 +239,15 @@ class NoilcParams:
         per iteration over k = 8-20). With the default 0.3 (4.5 Hz, the Q-filter's cut-off):
         every joint <= 1.018 on 7 seeds, and k = 3 lower (docs/laws.md, "noilc", "The
         scheduled part's band").
+    first_friction : None (the default), or the speed scale v_f (rad per sample, > 0) of the
+        friction correction of the first step: iteration 1 is identified over the whole band
+        with a second input, the Coulomb-like shape tanh(v / v_f) of the measured path
+        (:func:`~controller.laws.identification.identify_with_friction`), and the first step
+        is made on that FIR and on e_1 less what the friction's change from y_1's path to y_d's
+        does by itself. Only the first step: the state keeps iteration 1's high-passed FIR
+        for the next updates (and the daemon's prediction), as without it; the whole-band FIR,
+        repeated, diverged on the simulator's A5 (docs/laws.md, "noilc", "The first step's
+        friction change").
     filter_cutoff, filter_order : the Q-filter on Δu, as in :class:`~controller.laws.parameters.
         MfailcParams`; None for none. The default 0.3 (4.5 Hz at 30 Hz) keeps the learning off
         the band where a re-identified model's phase can be wrong and the input then grows
@@ -258,6 +272,7 @@ class NoilcParams:
     reidentify_floor: float = 2e-4
     schedule_speed: float = SCHEDULE_SPEED
     schedule_cutoff: float | None = 0.3
+    first_friction: float | None = None
     filter_cutoff: float | None = 0.3
     filter_order: int = 2
 
@@ -279,6 +294,8 @@ class NoilcParams:
         _check_positive("schedule_speed", self.schedule_speed)
         if self.schedule_cutoff is not None:
             _check_interval("schedule_cutoff", self.schedule_cutoff, 0.0, 1.0, high_closed=False)
+        if self.first_friction is not None:
+            _check_positive("first_friction", self.first_friction)
         if self.first_highpass is not None:
             _check_interval("first_highpass", self.first_highpass, 0.0, 1.0, high_closed=False)
         _check_filter(self.filter_cutoff, self.filter_order)
@@ -413,11 +430,17 @@ class Noilc:
         # model must remove is e_1 plus the dither's response.
         dither = self.dither(y_k.shape[0]) if state.k == 1 else np.zeros(y_k.shape)
         u = state.u - dither
-        e = y_d - y_k + lifted_apply(h, dither)
+        # With first_friction the first step alone is made on iteration 1's model with its
+        # friction input, and on e_1 less what the friction's change does by itself; the state
+        # keeps h, the model of the next updates.
+        step_model, friction_change = h, np.zeros(y_k.shape)
+        if state.k == 1 and self.params.first_friction is not None:
+            step_model, friction_change = self._first_with_friction(state, y_k, h)
+        e = y_d - y_k + lifted_apply(step_model, dither) - friction_change
 
-        identified = np.any(h != 0.0, axis=0)
+        identified = np.any(step_model != 0.0, axis=0)
         step = self._weights["first_step_gain"] * advance(e, 1)
-        gt_e = lifted_transpose_apply(h, e)
+        gt_e = lifted_transpose_apply(step_model, e)
         for j in np.flatnonzero(np.any(f != 0.0, axis=0)):
             gt_e[:, j] = _band_transpose_apply(
                 _lifted_band(h[:, j], f[:, j], schedule[:, j]), e[:, j]
@@ -425,7 +448,9 @@ class Noilc:
         rhs = self._weights["q"] * gt_e - self._weights["s"] * (u - y_d)
         with single_blas_thread():
             for j in np.flatnonzero(identified):
-                factor = self._factor(h[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j])
+                factor = self._factor(
+                    step_model[:, j], int(j), u.shape[0], state.k, f[:, j], schedule[:, j]
+                )
                 if self.limits is None:
                     step[:, j] = factor.solve(rhs[:, j])
                 else:
@@ -530,6 +555,39 @@ class Noilc:
         missing = ~np.any(h != 0.0, axis=0) & (_rms(rest_du) > p.min_excitation)
         h = self._refit(h, rest_du, rest_dy, missing, 0, only_reliable=False)
         return h, f, schedule
+
+    def _first_with_friction(
+        self, state: LawState, y_k: FloatArray, h: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The first step's model and friction change (``first_friction``).
+
+        Each joint whose u_1 moved it is identified from iteration 1 over the whole band with a
+        second input, the friction shape z = :func:`friction_signal` of y_1
+        (:func:`identify_with_friction`: its FIR g and the friction's FIR c); the friction's
+        change from y_1's path to y_d's alone changes the output by C (z(y_d) - z(y_1)).
+
+        Returns
+        -------
+        (model, change) : the first step's FIRs, shape (n_taps + 1, n) (``h`` where a joint did
+            not move), and that output change, shape (T, n), rad.
+        """
+        p = self.params
+        assert p.first_friction is not None
+        model = h.copy()
+        du, dy = np.asarray(state.u) - y_k[0], y_k - y_k[0]
+        moved = np.flatnonzero(_rms(du) > p.min_excitation)
+        change = np.zeros(y_k.shape)
+        if moved.size == 0:
+            return model, change
+        z_1 = friction_signal(y_k, p.first_friction)
+        z_d = friction_signal(np.asarray(state.y_d), p.first_friction)
+        with single_blas_thread():
+            g, c = identify_with_friction(du[:, moved], dy[:, moved], z_1[:, moved], p.n_taps)
+        model[0, moved], model[1:, moved] = 0.0, g
+        friction_fir = np.zeros(h.shape)
+        friction_fir[1:, moved] = c
+        change[:, moved] = lifted_apply(friction_fir, z_d - z_1)[:, moved]
+        return model, change
 
     def _plain(self, state: LawState, y_k: FloatArray) -> FloatArray:
         """The FIR model of the other ``second_model`` choices (the module docstring)."""
