@@ -458,17 +458,7 @@ def friction_schedule(y: ArrayLike, speed: float = SCHEDULE_SPEED) -> FloatArray
     y : array_like, shape (T, n), rad, the outputs of one iteration (T >= 2).
     speed : float, > 0, rad/sample.
     """
-    outputs = np.asarray(y, dtype=np.float64)
-    if outputs.ndim != 2 or outputs.shape[0] < 2 or not np.isfinite(outputs).all():
-        raise IdentificationError(
-            f"y: expected finite values of shape (T >= 2, n), got {outputs.shape}"
-        )
-    if not speed > 0.0:
-        raise IdentificationError(f"speed: expected a value > 0, got {speed!r}")
-    velocity = np.gradient(outputs, axis=0)
-    sos = signal.butter(2, SCHEDULE_SMOOTHING, output="sos")
-    if outputs.shape[0] > 3 * (2 * sos.shape[0] + 1):
-        velocity = signal.sosfiltfilt(sos, velocity, axis=0)
+    velocity = _smoothed_speed(y, speed)
     schedule: FloatArray = 1.0 / (1.0 + (velocity / speed) ** 2)
     return schedule
 
@@ -532,11 +522,7 @@ def identify_scheduled(
     plain = identify_response(du, dy, n_taps, drift_terms)  # checks the arguments
     inputs = np.asarray(du, dtype=np.float64)
     outputs = np.asarray(dy, dtype=np.float64)
-    weights = np.asarray(schedule, dtype=np.float64)
-    if weights.shape != inputs.shape or not np.isfinite(weights).all():
-        raise IdentificationError(
-            f"schedule: expected finite values of shape {inputs.shape}, got {weights.shape}"
-        )
+    weights = _finite_like("schedule", schedule, inputs)
     n_fit = inputs.shape[0] - 1
     drift = _drift_basis(n_fit, drift_terms)
     drift_q = linalg.qr(drift, mode="economic")[0] if drift_terms else np.zeros((n_fit, 0))
@@ -568,6 +554,23 @@ def friction_signal(y: ArrayLike, speed: float) -> FloatArray:
     y : array_like, shape (T, n), rad, the outputs (or desired outputs) of one iteration, T >= 2.
     speed : float, > 0, rad/sample.
     """
+    shape: FloatArray = np.tanh(_smoothed_speed(y, speed) / speed)
+    return shape
+
+
+def _finite_like(name: str, values: ArrayLike, like: FloatArray) -> FloatArray:
+    """``values`` as a float array of ``like``'s shape, all finite, else IdentificationError."""
+    out = np.asarray(values, dtype=np.float64)
+    if out.shape != like.shape or not np.isfinite(out).all():
+        raise IdentificationError(
+            f"{name}: expected finite values of shape {like.shape}, got {out.shape}"
+        )
+    return out
+
+
+def _smoothed_speed(y: ArrayLike, speed: float) -> FloatArray:
+    """Each joint's speed (rad/sample), the central difference of ``y`` (T >= 2, n) low-passed
+    at :data:`SCHEDULE_SMOOTHING` (zero phase), shape (T, n); checks ``y`` and ``speed`` > 0."""
     outputs = np.asarray(y, dtype=np.float64)
     if outputs.ndim != 2 or outputs.shape[0] < 2 or not np.isfinite(outputs).all():
         raise IdentificationError(
@@ -579,8 +582,7 @@ def friction_signal(y: ArrayLike, speed: float) -> FloatArray:
     sos = signal.butter(2, SCHEDULE_SMOOTHING, output="sos")
     if outputs.shape[0] > 3 * (2 * sos.shape[0] + 1):
         velocity = signal.sosfiltfilt(sos, velocity, axis=0)
-    shape: FloatArray = np.tanh(velocity / speed)
-    return shape
+    return np.asarray(velocity, dtype=np.float64)
 
 
 def identify_with_friction(
@@ -612,11 +614,7 @@ def identify_with_friction(
     identify_response(du, dy, n_taps, 1)  # checks the arguments
     inputs = np.asarray(du, dtype=np.float64)
     outputs = np.asarray(dy, dtype=np.float64)
-    shapes = np.asarray(friction, dtype=np.float64)
-    if shapes.shape != inputs.shape or not np.isfinite(shapes).all():
-        raise IdentificationError(
-            f"friction: expected finite values of shape {inputs.shape}, got {shapes.shape}"
-        )
+    shapes = _finite_like("friction", friction, inputs)
     constant = np.full((inputs.shape[0] - 1, 1), 1.0 / np.sqrt(inputs.shape[0] - 1))
     markov, response = (np.zeros((n_taps, inputs.shape[1])) for _ in range(2))
     for j in range(inputs.shape[1]):
