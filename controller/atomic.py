@@ -29,6 +29,8 @@ from collections.abc import Callable
 from contextlib import suppress
 from pathlib import Path
 
+from controller.errors import ControllerError
+
 __all__ = [
     "TEMPORARY_MARK",
     "TargetExistsError",
@@ -42,7 +44,7 @@ TEMPORARY_MARK = ".tmp-"
 """Part of every temporary file's name, between the target's name and the writer's pid."""
 
 
-class TargetExistsError(FileExistsError):
+class TargetExistsError(ControllerError, FileExistsError):
     """A no-overwrite write found its target already there; the target is untouched."""
 
 
