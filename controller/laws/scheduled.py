@@ -40,7 +40,7 @@ from controller.laws.identification import (
     IdentificationError,
     ImpulseResponse,
     friction_schedule,
-    output_change,
+    scheduled_output_change,
 )
 from controller.laws.state import FloatArray
 
@@ -78,10 +78,7 @@ class SpeedScheduledResponse:
         inputs = np.asarray(du, dtype=np.float64)
         if inputs.shape != self.schedule.shape:
             raise ValueError(f"du: expected shape {self.schedule.shape}, got {inputs.shape}")
-        out: FloatArray = output_change(self.markov, inputs) + self.schedule * output_change(
-            self.scheduled, inputs
-        )
-        return out
+        return scheduled_output_change(self.markov, self.scheduled, self.schedule, inputs)
 
 
 def identify_speed_scheduled(
