@@ -144,9 +144,10 @@ class Stability:
         projected, worst = self.predicted_growth, self.worst_joint
         if projected is not None and worst is not None and projected > bound:
             return f"predicted divergence (growth {projected:.2f} on A{worst})"
-        asymptotic = self.asymptotic_growth
-        if asymptotic is not None and self.asymptotic_per_joint and asymptotic > bound:
-            joint = int(np.argmax(self.asymptotic_per_joint)) + 1
+        if not self.asymptotic_per_joint:
+            return None
+        asymptotic, joint = _worst(np.array(self.asymptotic_per_joint))
+        if asymptotic is not None and joint is not None and asymptotic > bound:
             return f"predicted divergence (asymptotic growth {asymptotic:.2f} on A{joint})"
         return None
 
